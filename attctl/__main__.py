@@ -1,0 +1,5 @@
+import sys
+
+from attctl.cli import main
+
+sys.exit(main())

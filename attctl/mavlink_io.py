@@ -1,0 +1,290 @@
+"""The only module that imports pymavlink: UDP links, MAVLink 2 codec, signing, tlog.
+
+Everything above this module (the daemon, the SITL server) deals in plain
+values and pymavlink message objects returned from `decode()` (attribute
+access, `get_type()`, `get_srcSystem()`), never in pymavlink imports.
+
+Connection strings follow pymavlink's: `udpout:HOST:PORT` (we send to
+HOST:PORT from a local port, and also answer whoever writes to us),
+`udpin:HOST:PORT` / `udp:HOST:PORT` (we listen on HOST:PORT and answer the
+senders).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import errno  # noqa: E402
+import hashlib  # noqa: E402
+import socket  # noqa: E402
+import struct  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+#: The dialect module, for constants (mavlink.MAV_CMD_..., mavlink.MAV_RESULT_...).
+MAV = mavlink
+MAVLinkMessage = mavlink.MAVLink_message
+
+
+class LinkError(OSError):
+    """A link could not be opened (bad connection string, port in use)."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string: mode 'out' (we connect) or 'in' (we listen)."""
+
+    mode: str
+    host: str
+    port: int
+
+
+def parse_connection(text: str) -> Endpoint:
+    """Parse `udpout:HOST:PORT`, `udpin:HOST:PORT` or `udp:HOST:PORT`."""
+    parts = text.strip().split(":")
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp"):
+        raise ValueError(f"connection string {text!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+    kind, host, port_s = parts
+    try:
+        port = int(port_s)
+    except ValueError as exc:
+        raise ValueError(f"connection string {text!r}: port {port_s!r} is not a number") from exc
+    if not (0 < port < 65536):
+        raise ValueError(f"connection string {text!r}: port {port} out of range")
+    return Endpoint("out" if kind == "udpout" else "in", host or "127.0.0.1", port)
+
+
+class UdpLink:
+    """A non-blocking UDP MAVLink link that answers whoever talks to it.
+
+    For an 'out' endpoint the link sends to the configured remote (from
+    `local_port`, 0 = ephemeral) and to every peer heard within `peer_timeout`
+    seconds; for an 'in' endpoint it binds the endpoint and sends to the peers
+    it has heard from. Send errors (no listener: ECONNREFUSED) are counted,
+    never raised.
+    """
+
+    def __init__(self, endpoint: Endpoint | str, local_port: int = 0, peer_timeout: float = 10.0,
+                 name: str = "link") -> None:
+        ep = parse_connection(endpoint) if isinstance(endpoint, str) else endpoint
+        self.endpoint = ep
+        self.name = name
+        self.peer_timeout = peer_timeout
+        fam = socket.AF_INET6 if ":" in ep.host or ep.host.startswith("[") else socket.AF_INET
+        self.sock = socket.socket(fam, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            if ep.mode == "in":
+                self.sock.bind((ep.host, ep.port))
+                self.remote: tuple[str, int] | None = None
+            else:
+                bind_host = "::1" if fam == socket.AF_INET6 else "127.0.0.1"
+                if ep.host not in ("127.0.0.1", "localhost", "::1"):
+                    bind_host = "::" if fam == socket.AF_INET6 else "0.0.0.0"
+                self.sock.bind((bind_host, local_port))
+                self.remote = (ep.host, ep.port)
+        except OSError as exc:
+            self.sock.close()
+            port = ep.port if ep.mode == "in" else local_port
+            if exc.errno == errno.EADDRINUSE:
+                raise LinkError(f"{name}: UDP port {port} is already in use") from exc
+            raise LinkError(f"{name}: cannot bind UDP port {port}: {exc.strerror}") from exc
+        self.sock.setblocking(False)
+        self.peers: dict[tuple, float] = {}
+        self.send_errors = 0
+        self.datagrams_in = 0
+
+    @property
+    def local_address(self) -> tuple:
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def recv(self, now: float, max_datagrams: int = 256) -> list[tuple[bytes, tuple]]:
+        """Drain up to `max_datagrams` pending datagrams; `now` (s) marks peer liveness."""
+        out = []
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue  # e.g. ICMP port unreachable reported on a later recv
+            self.peers[addr] = now
+            self.datagrams_in += 1
+            out.append((data, addr))
+        return out
+
+    def targets(self, now: float) -> list[tuple]:
+        """Where a broadcast goes: the remote (out) plus peers heard recently."""
+        stale = [a for a, t in self.peers.items() if now - t > self.peer_timeout]
+        for a in stale:
+            del self.peers[a]
+        tg = list(self.peers)
+        if self.remote is not None and not any(_same_addr(self.remote, a) for a in tg):
+            tg.append(self.remote)
+        return tg
+
+    def send(self, data: bytes, now: float, addr: tuple | None = None) -> None:
+        """Send one datagram to `addr`, or to every target."""
+        for a in [addr] if addr is not None else self.targets(now):
+            try:
+                self.sock.sendto(data, a)
+            except OSError:
+                self.send_errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _same_addr(a: tuple, b: tuple) -> bool:
+    ha = "127.0.0.1" if a[0] == "localhost" else a[0]
+    hb = "127.0.0.1" if b[0] == "localhost" else b[0]
+    return ha == hb and a[1] == b[1]
+
+
+def signing_key_from_file(path: str | Path) -> bytes:
+    """The 32-byte signing key: a file holding 32 raw bytes, 64 hex digits, or a passphrase
+    (hashed with SHA-256, as MAVProxy's `signing setup PASSPHRASE` does)."""
+    raw = Path(path).read_bytes()
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("utf-8", errors="strict").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise ValueError(f"signing key file {path} is empty")
+    return hashlib.sha256(text.encode()).digest()
+
+
+class MavCodec:
+    """MAVLink 2 encoder/decoder for one link, optionally signing and checking signatures.
+
+    `encode(name, *args)` packs a message by its lower-case name (e.g.
+    "heartbeat") with the same positional arguments as pymavlink's
+    `<name>_encode`; `decode(data)` returns the valid messages of a datagram
+    and counts what it rejected (`bad_packets`, `bad_signatures`).
+    """
+
+    def __init__(self, sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 1,
+                 sign_outgoing: bool = True) -> None:
+        self._tx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._rx = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._rx.robust_parsing = True
+        self.sysid, self.compid = sysid, compid
+        self.bad_packets = 0
+        self.bad_signatures = 0
+        self.signing_key = signing_key
+        if signing_key is not None:
+            ts = _signing_timestamp()
+            if sign_outgoing:
+                self._tx.signing.secret_key = signing_key
+                self._tx.signing.link_id = link_id
+                self._tx.signing.sign_outgoing = True
+                self._tx.signing.timestamp = ts
+            self._rx.signing.secret_key = signing_key
+            self._rx.signing.link_id = link_id
+            self._rx.signing.timestamp = ts
+            self._rx.signing.allow_unsigned_callback = lambda _mav, _msgid: True
+
+    def encode(self, name: str, *args: Any, **kwargs: Any) -> bytes:
+        """Pack message `name` (e.g. "attitude") and return the datagram bytes."""
+        msg = getattr(self._tx, f"{name}_encode")(*args, **kwargs)
+        return self.pack(msg)
+
+    def pack(self, msg: MAVLinkMessage) -> bytes:
+        """Pack an already-built message with our ids and sequence number."""
+        buf = msg.pack(self._tx)
+        self._tx.seq = (self._tx.seq + 1) % 256
+        return bytes(buf)
+
+    def decode(self, data: bytes) -> list[MAVLinkMessage]:
+        """Valid messages of one datagram (bad bytes are counted and dropped)."""
+        out = []
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises many kinds on hostile input
+            self.bad_packets += 1
+            self._reset_rx()
+            return out
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                reason = getattr(m, "reason", "")
+                if "signature" in str(reason).lower():
+                    self.bad_signatures += 1
+                else:
+                    self.bad_packets += 1
+                continue
+            out.append(m)
+        # A datagram carries whole packets: a leftover fragment is a bad packet and
+        # must never leak into the next datagram.
+        if len(self._rx.buf) - self._rx.buf_index > 0:
+            self.bad_packets += 1
+        self._reset_rx()
+        return out
+
+    def _reset_rx(self) -> None:
+        self._rx.buf = bytearray()
+        self._rx.buf_index = 0
+        self._rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        self._rx.have_prefix_error = False
+
+    @staticmethod
+    def is_signed(msg: MAVLinkMessage) -> bool:
+        """True when the message carried a valid, fresh signature (checked by decode)."""
+        return bool(getattr(msg, "_signed", False))
+
+    @staticmethod
+    def signature_state(msg: MAVLinkMessage) -> str:
+        """'signed' (valid and fresh), 'unsigned', or 'bad' (wrong key, replayed or stale)."""
+        if getattr(msg, "_signed", False):
+            return "signed"
+        hdr = getattr(msg, "_header", None)
+        flags = getattr(hdr, "incompat_flags", 0) if hdr is not None else 0
+        return "bad" if flags & 1 else "unsigned"
+
+
+def _signing_timestamp() -> int:
+    """MAVLink signing time: 10 µs units since 2015-01-01 00:00:00 UTC."""
+    return int((time.time() - 1420070400) * 100000)
+
+
+class TlogWriter:
+    """Record raw MAVLink packets as a .tlog: each packet is preceded by a
+    big-endian uint64 of microseconds since the Unix epoch (what mavlogdump.py
+    and MAVExplorer read)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._f = open(path, "ab")  # noqa: SIM115 — kept open for the daemon's lifetime
+        self.packets = 0
+
+    def write(self, data: bytes, wall_time: float | None = None) -> None:
+        t = time.time() if wall_time is None else wall_time
+        self._f.write(struct.pack(">Q", int(t * 1e6)) + data)
+        self.packets += 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.flush()
+        self._f.close()
+
+
+def message_fields(msg: MAVLinkMessage) -> dict[str, Any]:
+    """A message's fields as a dict (for logging and tests)."""
+    return msg.to_dict()
+
+
+Clock = Callable[[], float]

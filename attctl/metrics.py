@@ -1,0 +1,96 @@
+"""Tracking metrics, one implementation for `attctl paper`, the demo and Monte Carlo.
+
+Pure numpy. The accumulator is fed one control sample at a time, so it never
+needs the whole history (Monte Carlo batches would not fit) and it broadcasts
+over a batch axis: z1 and u are (..., 3) arrays.
+
+Definitions (per channel roll/pitch/yaw):
+    settle_time_s  the first sample time after which |z1| stays ≤ tol (0.02 rad) to the end;
+                   NaN (null in JSON) if the last sample is outside the band
+    iae            Σ |z1| dt over the horizon (rad·s)
+    u_peak         max |u| (N·m)
+    du_peak        max |u_k − u_{k−1}| / dt (N·m/s)
+    final_error    max |z1| over the last `tail` seconds (rad)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CHANNELS = ("roll", "pitch", "yaw")
+METRIC_NAMES = ("settle_time_s", "iae", "u_peak", "du_peak", "final_error")
+SETTLE_TOL = 0.02  # rad
+TAIL = 2.0  # s
+
+
+class MetricsAccumulator:
+    """Streaming metrics over samples t_k = t0 + k·dt, k = 0 … n−1."""
+
+    def __init__(self, dt: float, duration: float, shape: tuple[int, ...] = (3,),
+                 tol: float = SETTLE_TOL, tail: float = TAIL) -> None:
+        self.dt = float(dt)
+        self.duration = float(duration)
+        self.tol = tol
+        self.tail_start = duration - tail
+        self.last_out = np.full(shape, -1, dtype=np.int64)  # index of last |z1| > tol
+        self.iae = np.zeros(shape)
+        self.u_peak = np.zeros(shape)
+        self.du_peak = np.zeros(shape)
+        self.final_error = np.zeros(shape)
+        self.diverged = np.zeros(shape[:-1], dtype=bool)
+        self._u_prev: np.ndarray | None = None
+        self.k = 0
+
+    def update(self, z1: np.ndarray, u: np.ndarray, t: float | None = None) -> None:
+        """Add the sample at index k (time k·dt unless t, relative to the start, is given)."""
+        t = self.k * self.dt if t is None else t
+        bad = ~np.isfinite(z1).all(axis=-1) | ~np.isfinite(u).all(axis=-1)
+        self.diverged |= bad
+        az = np.where(np.isfinite(z1), np.abs(z1), np.inf)
+        au = np.where(np.isfinite(u), np.abs(u), np.inf)
+        self.last_out = np.where(az > self.tol, self.k, self.last_out)
+        self.iae = self.iae + az * self.dt
+        self.u_peak = np.maximum(self.u_peak, au)
+        if self._u_prev is not None:
+            du = np.abs(u - self._u_prev) / self.dt
+            self.du_peak = np.maximum(self.du_peak, np.where(np.isfinite(du), du, np.inf))
+        self._u_prev = np.array(u, dtype=float)
+        if t >= self.tail_start - 1e-12:
+            self.final_error = np.maximum(self.final_error, az)
+        self.k += 1
+
+    def settle_time(self) -> np.ndarray:
+        """Settling time (s) per channel; NaN where the last sample is outside the band."""
+        n = self.k
+        st = (self.last_out + 1) * self.dt
+        return np.where(self.last_out >= n - 1, np.nan, st)
+
+    def result(self) -> dict[str, np.ndarray]:
+        """All metrics as arrays of the accumulator's shape."""
+        return {
+            "settle_time_s": self.settle_time(),
+            "iae": self.iae,
+            "u_peak": self.u_peak,
+            "du_peak": self.du_peak,
+            "final_error": self.final_error,
+        }
+
+    def as_json(self) -> dict[str, dict[str, float | None]]:
+        """{"roll"|"pitch"|"yaw": {metric: float or None}} for one run (shape (3,))."""
+        res = self.result()
+        out: dict[str, dict[str, float | None]] = {}
+        for i, ch in enumerate(CHANNELS):
+            out[ch] = {}
+            for name in METRIC_NAMES:
+                v = float(res[name][..., i])
+                out[ch][name] = None if not np.isfinite(v) else v
+        return out
+
+
+def metrics_from_arrays(t: np.ndarray, z1: np.ndarray, u: np.ndarray, dt: float,
+                        duration: float) -> MetricsAccumulator:
+    """Metrics of a recorded run: t (n,) s from the start, z1 (n,3) rad, u (n,3) N·m."""
+    acc = MetricsAccumulator(dt, duration)
+    for k in range(len(t)):
+        acc.update(z1[k], u[k], float(t[k]))
+    return acc

@@ -1,0 +1,1 @@
+"""attctl's software-in-the-loop vehicle: plant models, offline experiments, UDP server."""

@@ -252,7 +252,7 @@ class AirframeConfig:
     the EPFL OS4 quadrotor (Bouabdallah, "Design and control of quadrotors with
     application to autonomous flying", EPFL thesis 3727, 2007: m ≈ 0.52 kg,
     l ≈ 0.232 m, thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s², so
-    b = 7.5e-7 / 3.13e-5 m). Ω_max = 600 rad/s is our choice (≈ 2.9× hover speed)."""
+    b = 7.5e-7 / 3.13e-5 m). Ω_max = 400 rad/s is our choice (≈ 2× hover speed, thrust/weight ≈ 3.9)."""
 
     inertia: tuple[float, float, float] = field_((3.83e-3, 3.67e-3, 7.32e-3), lo=1e-6, hi=10.0,
                                                  lo_open=True, doc="Jxx, Jyy, Jzz kg·m²")
@@ -265,7 +265,7 @@ class AirframeConfig:
     thrust_coeff: float = field_(3.13e-5, lo=1e-9, hi=1.0, doc="c of eq. (4), N·s²")
     yaw_ratio: float = field_(7.5e-7 / 3.13e-5, lo=1e-6, hi=1.0, doc="b of eq. (4), m")
     rotor_speed_min: float = field_(0.0, lo=0.0, hi=1e5, doc="rad/s")
-    rotor_speed_max: float = field_(600.0, lo=1.0, hi=1e5, doc="rad/s")
+    rotor_speed_max: float = field_(400.0, lo=1.0, hi=1e5, doc="rad/s")
 
     def validate(self) -> None:
         if self.rotor_speed_min >= self.rotor_speed_max:

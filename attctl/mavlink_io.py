@@ -288,3 +288,105 @@ def message_fields(msg: MAVLinkMessage) -> dict[str, Any]:
 
 
 Clock = Callable[[], float]
+
+
+# --- SITL helpers -------------------------------------------------------------
+# Pre-built MAVLink 2 packing/parsing for hot paths (the SITL's lockstep loop and
+# its benchmark client). They produce and accept exactly what pymavlink does for
+# unsigned MAVLink 2 frames (trailing-zero payload truncation, CRC with crc_extra),
+# at a fraction of the cost, because nothing is looked up or allocated per call
+# beyond the output bytes. Values are given in *wire order* (pymavlink's
+# `ordered_fieldnames`, arrays flattened): see `wire_fields()`.
+
+try:  # pymavlink itself uses fastcrc when it is installed
+    from fastcrc import crc16 as _fastcrc16
+
+    _mcrf4xx = _fastcrc16.mcrf4xx
+except Exception:  # pragma: no cover - fallback without fastcrc
+    from pymavlink.generator.mavcrc import x25crc as _x25crc
+
+    def _mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+        c = _x25crc()
+        c.crc = crc
+        c.accumulate(data)
+        return c.crc
+
+
+def _message_class(name: str) -> Any:
+    cls = getattr(mavlink, f"MAVLink_{name.lower()}_message", None)
+    if cls is None:
+        raise ValueError(f"unknown MAVLink message {name!r}")
+    return cls
+
+
+def wire_fields(name: str) -> list[tuple[str, int]]:
+    """(field, element count) of message `name` in wire order (what fast packers take, flattened)."""
+    cls = _message_class(name)
+    return [(f, max(1, n)) for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)]
+
+
+class FastEncoder:
+    """Unsigned MAVLink 2 packing with pre-built headers for one (sysid, compid).
+
+    `packer(name)` returns `pack(*values) -> bytes`, values in wire order
+    (`wire_fields(name)`), one sequence counter shared by all packers.
+    """
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self.sysid, self.compid = int(sysid), int(compid)
+        self.seq = 0
+
+    def packer(self, name: str) -> Callable[..., bytes]:
+        cls = _message_class(name)
+        st = struct.Struct(cls.unpacker.format)
+        crc_extra = bytes([cls.crc_extra])
+        msgid = cls.id
+        tail = bytes([self.compid, msgid & 0xFF, (msgid >> 8) & 0xFF, (msgid >> 16) & 0xFF])
+        hdr = struct.Struct("<BBBBB")
+        crc_st = struct.Struct("<H")
+        enc = self
+        sysid = self.sysid
+
+        def pack(*values: Any) -> bytes:
+            payload = st.pack(*values).rstrip(b"\x00") or b"\x00"
+            seq = enc.seq
+            enc.seq = (seq + 1) & 0xFF
+            body = hdr.pack(len(payload), 0, 0, seq, sysid) + tail + payload
+            crc = _mcrf4xx(crc_extra, _mcrf4xx(body))
+            return b"\xfd" + body + crc_st.pack(crc)
+
+        return pack
+
+
+class FastDecoder:
+    """Parse datagrams holding exactly one unsigned MAVLink 2 frame of one message type.
+
+    `parse(data)` returns (sysid, compid, values in wire order) or None when the
+    datagram is anything else (another message, several frames, signed, bad
+    CRC, truncated...): callers then fall back to `MavCodec.decode`, which
+    classifies and counts it.
+    """
+
+    def __init__(self, name: str) -> None:
+        cls = _message_class(name)
+        self.msgid = cls.id
+        self._st = struct.Struct(cls.unpacker.format)
+        self._size = self._st.size
+        self._crc_extra = bytes([cls.crc_extra])
+        self._id_bytes = bytes([self.msgid & 0xFF, (self.msgid >> 8) & 0xFF, (self.msgid >> 16) & 0xFF])
+
+    def parse(self, data: bytes) -> tuple[int, int, tuple] | None:
+        n = len(data)
+        if n < 12 or data[0] != 0xFD:
+            return None
+        plen = data[1]
+        if n != plen + 12 or data[2] != 0 or data[7:10] != self._id_bytes or plen > self._size or plen == 0:
+            return None
+        end = 10 + plen
+        crc = _mcrf4xx(self._crc_extra, _mcrf4xx(data[1:end]))
+        if data[end] != (crc & 0xFF) or data[end + 1] != (crc >> 8):
+            return None
+        payload = data[10:end]
+        if plen < self._size:
+            payload = payload + bytes(self._size - plen)
+        return data[5], data[6], self._st.unpack(payload)

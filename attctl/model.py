@@ -43,7 +43,7 @@ class Airframe:
     thrust_coeff: float = 3.13e-5
     yaw_ratio: float = 7.5e-7 / 3.13e-5
     rotor_speed_min: float = 0.0
-    rotor_speed_max: float = 600.0
+    rotor_speed_max: float = 400.0
 
     @property
     def inertia_array(self) -> np.ndarray:
@@ -109,3 +109,30 @@ def wrap_angle(x: np.ndarray | float) -> np.ndarray:
     """Wrap angles (rad) to (−π, π]."""
     y = np.mod(np.asarray(x, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
     return np.where(y == -np.pi, np.pi, y)
+
+
+def quat_to_euler(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] (body FRD w.r.t. NED) → Euler ZYX [φ, θ, ψ] in rad.
+
+    θ is clamped to [−π/2, π/2]; broadcasts over leading axes.
+    """
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def euler_to_quat(euler: np.ndarray) -> np.ndarray:
+    """Euler ZYX [φ, θ, ψ] (rad) → unit quaternion [w, x, y, z] (body FRD w.r.t. NED)."""
+    e = np.asarray(euler, dtype=float)
+    cr, sr = np.cos(e[..., 0] / 2), np.sin(e[..., 0] / 2)
+    cp, sp = np.cos(e[..., 1] / 2), np.sin(e[..., 1] / 2)
+    cy, sy = np.cos(e[..., 2] / 2), np.sin(e[..., 2] / 2)
+    return np.stack([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ], axis=-1)

@@ -8,8 +8,8 @@
 #   mass, arm_length, thrust_coeff (c) and yaw_ratio (b = d/c) are those quoted for the
 #   EPFL OS4 quadrotor (Bouabdallah, "Design and control of quadrotors with application
 #   to autonomous flying", EPFL thesis 3727, 2007: m 0.52 kg, l 0.232 m,
-#   thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s²); rotor_speed_max = 600 rad/s
-#   is our choice (about 2.9× the hover speed of 202 rad/s).
+#   thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s²); rotor_speed_max = 400 rad/s
+#   is our choice (about 2× the hover speed of 202 rad/s: thrust/weight ≈ 3.9).
 # controller: the paper's k1 = k2 = 2, 2s-1 = 1/7, l = 0.1 (smoothing_width), 1 kHz.
 airframe:
   inertia:
@@ -27,7 +27,7 @@ airframe:
   thrust_coeff: 3.13e-05
   yaw_ratio: 0.023961661341853034
   rotor_speed_min: 0.0
-  rotor_speed_max: 600.0
+  rotor_speed_max: 400.0
 controller:
   law: nftbsc
   k1: 2.0

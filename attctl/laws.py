@@ -49,6 +49,11 @@ def parse_exponent(value: str | float | int | Fraction) -> Fraction:
         raise ValueError(f"exponent must be a ratio of odd integers like '1/7', got {value!r}")
     if isinstance(value, Fraction):
         frac = value
+    elif isinstance(value, str) and "/" not in value:
+        try:
+            return parse_exponent(float(value))
+        except ValueError as exc:
+            raise ValueError(f"exponent {value!r} is not a ratio like '1/7'") from exc
     elif isinstance(value, str):
         try:
             frac = Fraction(value.strip())
@@ -58,7 +63,7 @@ def parse_exponent(value: str | float | int | Fraction) -> Fraction:
         if not np.isfinite(value):
             raise ValueError(f"exponent must be finite, got {value!r}")
         frac = Fraction(value).limit_denominator(999)
-        if abs(float(frac) - float(value)) > 1e-9:
+        if abs(float(frac) - float(value)) > 1e-6 * max(1.0, abs(float(value))):
             raise ValueError(f"exponent {value!r} is not a ratio of small odd integers")
     else:
         raise ValueError(f"exponent must be a ratio like '1/7', got {type(value).__name__}")
@@ -111,15 +116,21 @@ def shaping(law: str, z: np.ndarray, a: float, width: float) -> tuple[np.ndarray
         dphi = a * np.maximum(absz, SFTBSC_Z_FLOOR) ** (a - 1.0)
         return phi, dphi
     if law == "nftbsc":
-        x = (z / width) ** 2
+        with np.errstate(over="ignore"):
+            x = (z / width) ** 2  # may overflow to inf for a tiny l: then gate = 1, e^{−x} = 0
         gate = -np.expm1(-x)  # 1 − e^{−(z/l)²}, accurate for small z
         ex = np.exp(-x)
         pa = absz**a
         phi = np.sign(z) * pa * gate
         nz = absz > 0.0
         safe = np.where(nz, absz, 1.0)
-        dphi = a * safe ** (a - 1.0) * gate + pa * (2.0 * absz / width**2) * ex
-        return phi, np.where(nz, dphi, 0.0)
+        # φ′ = |z|^(a−1) [a (1 − e^{−x}) + 2x e^{−x}], x = (z/l)²; the second term is
+        # sig(z)^a (2z/l²) e^{−x} written without 1/l² (which overflows for a tiny l).
+        with np.errstate(over="ignore", invalid="ignore"):
+            xe = np.where(np.isfinite(x), x * ex, 0.0)
+            dphi = safe ** (a - 1.0) * (a * gate + 2.0 * xe)
+        # Non-finite only when |z| is so small that |z|^(a−1) overflows: φ′ → 0 there.
+        return phi, np.where(nz & np.isfinite(dphi), dphi, 0.0)
     raise KeyError(f"unknown law {law!r}; choose one of {', '.join(LAW_NAMES)}")
 
 

@@ -11,6 +11,10 @@ Definitions (per channel roll/pitch/yaw):
     u_peak         max |u| (N·m)
     du_peak        max |u_k − u_{k−1}| / dt (N·m/s)
     final_error    max |z1| over the last `tail` seconds (rad)
+
+Optional, per run (fed by `update(..., saturated=...)`; see `saturation()`):
+    sat_max_s      longest stretch of consecutive samples with the allocation saturated (s)
+    sat_frac       fraction of samples with the allocation saturated
 """
 
 from __future__ import annotations
@@ -40,9 +44,22 @@ class MetricsAccumulator:
         self.diverged = np.zeros(shape[:-1], dtype=bool)
         self._u_prev: np.ndarray | None = None
         self.k = 0
+        # Saturation tracking (only when `saturated` is passed to update()).
+        self.sat_run = np.zeros(shape[:-1], dtype=np.int64)  # current stretch, samples
+        self.sat_max = np.zeros(shape[:-1], dtype=np.int64)  # longest stretch, samples
+        self.sat_count = np.zeros(shape[:-1], dtype=np.int64)
 
-    def update(self, z1: np.ndarray, u: np.ndarray, t: float | None = None) -> None:
-        """Add the sample at index k (time k·dt unless t, relative to the start, is given)."""
+    def update(self, z1: np.ndarray, u: np.ndarray, t: float | None = None,
+               saturated: np.ndarray | None = None) -> None:
+        """Add the sample at index k (time k·dt unless t, relative to the start, is given).
+
+        saturated: optional (...,) bool, True when the allocation gave up part of the demand.
+        """
+        if saturated is not None:
+            s = np.asarray(saturated, dtype=bool)
+            self.sat_run = np.where(s, self.sat_run + 1, 0)
+            self.sat_max = np.maximum(self.sat_max, self.sat_run)
+            self.sat_count = self.sat_count + s
         t = self.k * self.dt if t is None else t
         bad = ~np.isfinite(z1).all(axis=-1) | ~np.isfinite(u).all(axis=-1)
         self.diverged |= bad
@@ -64,6 +81,10 @@ class MetricsAccumulator:
         n = self.k
         st = (self.last_out + 1) * self.dt
         return np.where(self.last_out >= n - 1, np.nan, st)
+
+    def saturation(self) -> dict[str, np.ndarray]:
+        """sat_max_s: longest saturated stretch (s); sat_frac: saturated fraction of the samples."""
+        return {"sat_max_s": self.sat_max * self.dt, "sat_frac": self.sat_count / max(self.k, 1)}
 
     def result(self) -> dict[str, np.ndarray]:
         """All metrics as arrays of the accumulator's shape."""

@@ -67,18 +67,30 @@ class Mixer:
         arm_length: float,
         thrust_coeff: float,
         yaw_ratio: float,
-        rotor_speed_min: float,
-        rotor_speed_max: float,
+        rotor_speed_min: float | np.ndarray,
+        rotor_speed_max: float | np.ndarray,
     ) -> None:
-        if not (0 <= rotor_speed_min < rotor_speed_max):
-            raise ValueError("need 0 <= rotor_speed_min < rotor_speed_max")
+        """rotor_speed_min/max (rad/s) are scalars, or arrays (...,) broadcasting over the
+        batch axis of the demands (per-vehicle limits, e.g. Monte Carlo draws)."""
         self.c = float(thrust_coeff)
         self.M = effectiveness(arm_length, yaw_ratio)
         self.M_inv = np.linalg.inv(self.M)
-        self.rotor_speed_min = float(rotor_speed_min)
-        self.rotor_speed_max = float(rotor_speed_max)
-        self.t_min = self.c * rotor_speed_min**2
-        self.t_max = self.c * rotor_speed_max**2
+        if np.ndim(rotor_speed_min) == 0 and np.ndim(rotor_speed_max) == 0:
+            if not (0 <= rotor_speed_min < rotor_speed_max):
+                raise ValueError("need 0 <= rotor_speed_min < rotor_speed_max")
+            self.rotor_speed_min = float(rotor_speed_min)
+            self.rotor_speed_max = float(rotor_speed_max)
+            self.t_min = self.c * rotor_speed_min**2
+            self.t_max = self.c * rotor_speed_max**2
+        else:
+            w_min = np.asarray(rotor_speed_min, dtype=float)
+            w_max = np.asarray(rotor_speed_max, dtype=float)
+            if not np.all((w_min >= 0) & (w_min < w_max)):
+                raise ValueError("need 0 <= rotor_speed_min < rotor_speed_max (every element)")
+            self.rotor_speed_min = w_min
+            self.rotor_speed_max = w_max
+            self.t_min = self.c * w_min**2
+            self.t_max = self.c * w_max**2
         # Per-rotor thrust contributions of unit roll, pitch and yaw torque (zero sum).
         self._rp = self.M_inv[:, 1:3]  # (4, 2)
         self._y = self.M_inv[:, 3]  # (4,)
@@ -100,12 +112,17 @@ class Mixer:
         thrust = np.clip(np.where(np.isfinite(thrust), thrust, 0.0), 0.0, DEMAND_LIMIT)
         torque = np.clip(np.where(np.isfinite(torque), torque, 0.0), -DEMAND_LIMIT, DEMAND_LIMIT)
         span = self.t_max - self.t_min
-        eps = 1e-12 * max(1.0, span)
+        eps = 1e-12 * np.maximum(1.0, span)
+        # Per-rotor forms of the bounds: scalars, or (..., 1) for per-vehicle limits.
+        span_r = np.asarray(span)[..., None]
+        t_min_r = np.asarray(self.t_min)[..., None]
+        t_max_r = np.asarray(self.t_max)[..., None]
 
         # 1. roll/pitch: their zero-sum per-rotor contribution must fit in the range.
         d_rp = torque[..., :2] @ self._rp.T  # (..., 4)
         spread_rp = d_rp.max(axis=-1) - d_rp.min(axis=-1)
-        scale_rp = np.where(spread_rp > span, span / np.maximum(spread_rp, 1e-300), 1.0)
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # discarded branch of where
+            scale_rp = np.where(spread_rp > span, span / np.maximum(spread_rp, 1e-300), 1.0)
         d_rp = d_rp * scale_rp[..., None]
 
         # 2. yaw: largest g in [0, 1] with spread(d_rp + g·d_y) <= span.
@@ -113,7 +130,8 @@ class Mixer:
         a_diff = d_rp[..., self._pi] - d_rp[..., self._pj]
         b_diff = d_y[..., self._pi] - d_y[..., self._pj]
         pos = b_diff > 1e-300
-        g_pair = np.where(pos, (span - a_diff) / np.where(pos, b_diff, 1.0), np.inf)
+        with np.errstate(over="ignore"):  # a huge ratio only means "no limit from this pair"
+            g_pair = np.where(pos, (span_r - a_diff) / np.where(pos, b_diff, 1.0), np.inf)
         g = np.clip(g_pair.min(axis=-1), 0.0, 1.0)
         d = d_rp + g[..., None] * d_y
 
@@ -122,9 +140,12 @@ class Mixer:
         hi = self.t_max - d.max(axis=-1)
         want = thrust / 4.0
         base = np.clip(want, lo, np.maximum(lo, hi))
-        t_rotor = np.clip(base[..., None] + d, self.t_min, self.t_max)
+        t_rotor = np.clip(base[..., None] + d, t_min_r, t_max_r)
 
-        rotor_speed = np.sqrt(t_rotor / self.c)
-        u = t_rotor @ self.M.T
+        # sqrt(c·Ω²/c) can round a hair outside [Ω_min, Ω_max]: clip, and report what these
+        # exact speeds realise (eq. 4 forward), so that torque == forward(rotor_speed).
+        rotor_speed = np.clip(np.sqrt(t_rotor / self.c), np.asarray(self.rotor_speed_min)[..., None],
+                              np.asarray(self.rotor_speed_max)[..., None])
+        u = (self.c * rotor_speed * rotor_speed) @ self.M.T
         saturated = (scale_rp < 1.0) | (g < 1.0) | (np.abs(base - want) > eps)
         return Allocation(rotor_speed, thrust, torque, u[..., 0], u[..., 1:], saturated)

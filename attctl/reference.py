@@ -93,10 +93,12 @@ class SetpointFilter:
         for _ in range(n):
             err = wrap_angle(np.asarray(target, dtype=float) - ang)
             jerk = wn**3 * err + 3 * wn**2 * (ff - rate) - 3 * wn * acc
-            acc = np.clip(acc + h * jerk, -p.accel_limit, p.accel_limit)
-            # Acceleration that would push the rate past its limit is cut off.
-            acc = np.where((rate >= p.rate_limit) & (acc > 0), 0.0, acc)
-            acc = np.where((rate <= -p.rate_limit) & (acc < 0), 0.0, acc)
+            # The acceleration bound shrinks to 0 as the rate nears its limit,
+            # |ξ̈_d| ≤ 3 ω_n (rate_limit ∓ ξ̇_d), so ξ̈_d stays continuous (cutting it to 0 only
+            # once the limit is hit made it jump by up to accel_limit in one step).
+            hi = np.clip(3.0 * wn * (p.rate_limit - rate), -p.accel_limit, p.accel_limit)
+            lo = np.clip(-3.0 * wn * (p.rate_limit + rate), -p.accel_limit, p.accel_limit)
+            acc = np.clip(acc + h * jerk, lo, hi)
             rate = np.clip(rate + h * acc, -p.rate_limit, p.rate_limit)
             ang = wrap_angle(ang + h * rate)
         self.angle, self.rate, self.accel = ang, rate, acc

@@ -186,6 +186,7 @@ class Daemon:
         now = time.monotonic()
         self.next_stream = {n: now for n in STREAM_MSG_IDS}
         self.next_1hz = now + 1.0
+        self.next_sim_hello = now
         self.last_text: dict[str, float] = {}
         self.start_wall = now
         self.gcs_heard: dict[str, float] = {}
@@ -496,6 +497,9 @@ class Daemon:
         sp = self.setpoint
         lost = sp is None or (t - sp.t) > self.live.setpoint_timeout or t < sp.t - 1.0
         if lost and not self.sp_lost:
+            last = "none" if sp is None else f"{sp.t:.4f}"
+            log(f"setpoint loss detected at t={t:.4f} s (last setpoint t={last} s, "
+                f"timeout {self.live.setpoint_timeout:g} s)")
             self.sp_lost = True
             self._reset_reference()
             self.event("Offboard setpoints lost: holding level attitude", MAV.MAV_SEVERITY_WARNING)
@@ -784,11 +788,12 @@ class Daemon:
             self.live = set_param(self.live, name, value)
         except ParamError as exc:
             self.counters.inc("param_refused")
-            self.event(f"Param refused: {exc}"[:50], MAV.MAV_SEVERITY_WARNING)
+            self.event(str(exc)[:50], MAV.MAV_SEVERITY_WARNING)
             if name in PARAM_INDEX:
                 self._param_value(lname, link, addr, now, name)
             return
         self.event(f"{name} = {get_param(self.live, name):g}"[:50])
+        log(f"parameter {name} set at t={self.last_tick_t or 0.0:.4f} s, applied from the next tick")
         self._param_value(lname, link, addr, now, name, to_all=True)
 
     def _on_ftp(self, lname, link, m, addr, now) -> None:
@@ -880,6 +885,10 @@ class Daemon:
                 self._send_stream(name, now)
                 nxt = self.next_stream[name] + 1.0 / hz
                 self.next_stream[name] = nxt if nxt > now else now + 1.0 / hz
+        if self.state is None and now >= self.next_sim_hello:
+            # until the vehicle answers, say hello often so that a SITL started after us finds us at once
+            self.next_sim_hello = now + 0.1
+            self._send(self.sim, "sim", self.sim_codec.encode("heartbeat", *self._heartbeat_args()), now)
         if now >= self.next_1hz:
             self.next_1hz += 1.0
             if self.next_1hz < now:

@@ -107,7 +107,8 @@ def summary_markdown(doc: dict) -> str:
     lines = [
         f"# attctl paper — dt = {doc['dt']:g} s, horizon = {doc['duration']:g} s",
         "",
-        "| law | axis | settle time (s) | IAE (rad·s) | peak |u| (N·m) | peak |du/dt| (N·m/s) | final |z1| (rad) |",
+        # No '|' inside cells: GitHub Markdown would split them and not render the table.
+        "| law | axis | settle time (s) | IAE (rad·s) | peak u (N·m) | peak du/dt (N·m/s) | final error (rad) |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for law, per in doc["laws"].items():
@@ -122,6 +123,9 @@ def summary_markdown(doc: dict) -> str:
         f"Lyapunov (NFTBSC): M = {ly['M']:.4g}, k̄ = {ly['k_bar']:.4g}, θ = {ly['theta']:g}, "
         f"region V ≤ {ly['region_V']:.3g}; settling bound T_s ≤ "
         + ", ".join(f"{ch} {v:.3f} s" for ch, v in ly["settle_bound_s"].items()),
+        "",
+        "settle time: first time after which |z1| ≤ 0.02 rad to the end; peak u, peak du/dt: max |u|, "
+        "max |Δu|/Δt; final error: max |z1| over the last 2 s.",
         "",
         "Claims: " + ", ".join(f"{k} = {'yes' if v else 'NO'}" for k, v in doc["claims"].items()),
     ]
@@ -184,7 +188,7 @@ def plot_paper(runs: dict[str, OfflineRun], out: Path) -> list[Path]:
 
     fig, axes = fig3("Fig. 4 — control inputs")
     for i, ax in enumerate(axes):
-        ax.plot(c.t, c.u[:, i], label=LAW_LABELS["cbsc"])
+        ax.plot(c.t, c.u[:, i], label=LAW_LABELS["cbsc"], zorder=3)  # on top of NFTBSC's sample-rate ripple
         ax.plot(n.t, n.u[:, i], label=LAW_LABELS["nftbsc"])
         ax.set_ylabel(f"u{i + 2} (N·m)")
         ax.grid(alpha=0.3)

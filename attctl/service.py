@@ -546,6 +546,7 @@ class Daemon:
                         self._handle_msg(lname, link, codec, m, addr, now)
                     except Exception as exc:  # a hostile message must never stop the loop
                         self.counters.inc("gcs_handler_errors")
+                        log(f"handler error on {m.get_type()}: {type(exc).__name__}: {exc}")
                         self.event(f"Refused {m.get_type()}: {type(exc).__name__}", MAV.MAV_SEVERITY_WARNING,
                                    key="handler", min_interval=2.0)
 
@@ -706,9 +707,6 @@ class Daemon:
             elif mid == R.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._ack(lname, link, addr, now, m, cmd, R.MAV_RESULT_ACCEPTED)
                 self._send_autopilot_version(lname, link, addr, now)
-            elif mid == R.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-                self._ack(lname, link, addr, now, m, cmd, R.MAV_RESULT_ACCEPTED)
-                self._reply(lname, link, addr, now, "protocol_version", 200, 100, 200, bytes(8), bytes(8))
             else:
                 self._ack(lname, link, addr, now, m, cmd, R.MAV_RESULT_UNSUPPORTED)
         elif cmd == R.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -846,8 +844,10 @@ class Daemon:
             args = self._heartbeat_args()
         elif name == "sys_status":
             sensors = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                       | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+                       | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | MAV.MAV_SYS_STATUS_PREARM_CHECK)
             health = sensors if self.failsafe is None and st is not None else 0
+            if self._arm_refusal(now) is not None:
+                health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
             load = int(min(1000, self.compute.summary()["p50"] / (self.period * 1e6) * 1000))
             rej = sum(v for k, v in self.counters.items() if "reject" in k or "refused" in k or "malformed" in k)
             args = (sensors, sensors, health, load, 0, -1, -1, 0, min(rej, 65535), 0, 0, 0, 0)

@@ -1,0 +1,77 @@
+"""MAVProxy (the real ground station, from PyPI, headless) against the daemon, driven as a user types.
+
+Installed by `make test` with `pip install --no-deps MAVProxy` (its GUI stack is not needed).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
+from daemon_harness import PY, free_udp_port, start_daemon, start_sitl  # noqa: E402
+
+pexpect = pytest.importorskip("pexpect")
+MAVPROXY = Path(PY).parent / "mavproxy.py"
+
+
+@pytest.fixture()
+def vehicle(tmp_path: Path):
+    sim_port, gcs_port = free_udp_port(), free_udp_port()
+    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD")
+    try:
+        yield gcs_port, d
+    finally:
+        d.close()
+        sitl.close()
+
+
+def _spawn(tmp_path: Path, port: int):
+    if not MAVPROXY.exists() and shutil.which("mavproxy.py") is None:
+        pytest.fail("MAVProxy is not installed: `make test` installs it (pip install --no-deps MAVProxy)")
+    exe = str(MAVPROXY) if MAVPROXY.exists() else "mavproxy.py"
+    c = pexpect.spawn(exe, [f"--master=udpin:127.0.0.1:{port}", "--default-modules=param,mode,arm,link"],
+                      encoding="utf-8", timeout=20, cwd=str(tmp_path), env={"PATH": str(Path(PY).parent),
+                                                                              "HOME": str(tmp_path)})
+    c.logfile_read = open(tmp_path / "mavproxy.out", "w")  # noqa: SIM115
+    return c
+
+
+def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
+    port, d = vehicle
+    c = _spawn(tmp_path, port)
+    try:
+        c.expect("Detected vehicle 1:1")
+        c.sendline("set param_ftp False")
+        c.expect("Received 19 parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
+        c.sendline("param fetch")
+        c.expect("Requested parameter list")
+        c.sendline("param show ATC_LAW")
+        c.expect(r"ATC_LAW\s+2\.0")
+        c.sendline("param set ATC_K1 3")
+        c.expect(r"AP: ATC_K1 = 3")
+        c.sendline("param show ATC_K1")
+        c.expect(r"ATC_K1\s+3\.0")
+        c.sendline("param set ATC_K1 -5")
+        c.expect(r"AP: ATC_K1: -5 out of range")
+        c.sendline("arm throttle")
+        c.expect("COMPONENT_ARM_DISARM: ACCEPTED")
+        c.sendline("status ATTITUDE")
+        c.expect(r"ATTITUDE \{time_boot_ms : \d+, roll : ")
+        c.sendline("mode AUTO")  # ArduCopter-style AUTO → TRAJECTORY
+        c.expect("DO_SET_MODE: ACCEPTED")
+        c.sendline("mode LOITER")  # → HOLD
+        c.expect("DO_SET_MODE: ACCEPTED")
+        c.sendline("mode GUIDED")  # → OFFBOARD, refused without a setpoint stream
+        c.expect("DO_SET_MODE: TEMPORARILY_REJECTED")
+        c.sendline("disarm")
+        c.expect("COMPONENT_ARM_DISARM: ACCEPTED")
+        c.sendline("exit")
+    finally:
+        c.terminate(force=True)
+    log = d.text()
+    assert "ATC_K1 = 3" in log and "Mode TRAJECTORY (command)" in log and "Mode HOLD (command)" in log

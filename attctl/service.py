@@ -1011,11 +1011,22 @@ STATE_HEADER = ",".join(
      "z2_yaw", "u2_cmd", "u3_cmd", "u4_cmd", "u2", "u3", "u4", "thrust", "w1", "w2", "w3", "w4", "saturated"])
 
 
+def instance_sets(n: int) -> list[str]:
+    """The --set overrides that make this daemon vehicle instance n of several (PX4's port layout)."""
+    if n == 0:
+        return []
+    return [f"links.sysid={n + 1}", f"links.sim=udpout:127.0.0.1:{4560 + n}", f"links.gcs_local_port={18570 + n}",
+            f"links.offboard=udpout:127.0.0.1:{14540 + n}", f"links.offboard_local_port={14580 + n}"]
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="attctl run", description="The attctl controller daemon.")
     p.add_argument("-c", "--config", help="controller config YAML (default: embedded defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set controller.k1=3")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="vehicle instance N (as PX4's -i): sysid N+1, sim port 4560+N, offboard ports "
+                        "14540+N / 14580+N, GCS local port 18570+N; --set still overrides")
     p.add_argument("--tlog", help="record all MAVLink traffic to this .tlog file")
     p.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
@@ -1024,7 +1035,9 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    cfg = load_config(AttctlConfig, args.config, args.set)
+    if not (0 <= args.instance <= 254):
+        raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
+    cfg = load_config(AttctlConfig, args.config, instance_sets(args.instance) + list(args.set))
     if args.print_config:
         import yaml
 

@@ -605,6 +605,13 @@ class Daemon:
                     self.event(f"Unknown mode {m.custom_mode}", MAV.MAV_SEVERITY_WARNING)
                 else:
                     self._try_mode(mode, "SET_MODE")
+        elif mt == "MISSION_REQUEST_LIST":
+            if self._for_us(m):  # no missions here: say so at once so that planners do not retry
+                self._reply(lname, link, addr, now, "mission_count", m.get_srcSystem(), m.get_srcComponent(), 0,
+                            getattr(m, "mission_type", 0))
+        elif mt == "TIMESYNC":
+            if m.tc1 == 0:  # a request: answer with our time (ns) as PX4 does
+                self._reply(lname, link, addr, now, "timesync", int(time.monotonic() * 1e9), m.ts1)
         elif mt == "REQUEST_DATA_STREAM":
             pass  # ArduPilot-style stream requests: our streams run at their configured rates
         else:

@@ -6,15 +6,24 @@ State layout (..., 6): [φ, θ, ψ, p, q, r] — angles in rad, rates in rad/s.
 `paper` model (eqs. 1–3, 7–8): ξ̇ = ω, ω̇ = u/J + f_ξ(ω), with p, q, r equal to
 the Euler rates, the drag as printed (k·ω²) and Ω_r constant unless given.
 The torque is held constant over each integration step (zero-order hold).
+
+`rigid_body` model: state (..., 7) [qw, qx, qy, qz, p, q, r], quaternion
+kinematics with body rates (see the section below). Rotors: first-order lag
+from command to speed, bounded (`rotor_target_speed`, `rotor_lag_step`);
+Ω_r from the rotors is `residual_from_rotors` (Ω1 − Ω2 + Ω3 − Ω4, re-exported
+from attctl.model), passed as `residual_rotor_speed` to either model.
+Scalar single-vehicle steppers (`ScalarPaperStepper`, `ScalarRigidBodyStepper`)
+implement the same RK4 on floats for the SITL server's hot path.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from attctl.model import lumped_dynamics
+from attctl.model import euler_to_quat, lumped_dynamics, quat_to_euler, residual_from_rotors
 
 #: The paper's initial state x(0) = [φ, p, θ, q, ψ, r] of section IV.
 PAPER_X0_PAPER_ORDER = (0.39, 0.48, 0.25, 1.0, 0.3, 0.1)
@@ -27,6 +36,13 @@ def from_paper_order(x: np.ndarray | tuple[float, ...]) -> np.ndarray:
 
 
 PAPER_X0 = from_paper_order(PAPER_X0_PAPER_ORDER)
+
+__all__ = ["PAPER_X0", "PAPER_X0_PAPER_ORDER", "PaperPlantParams", "RigidBodyParams", "ScalarPaperStepper",
+           "ScalarRigidBodyStepper", "angular_momentum_ned", "euler_from_quat", "euler_from_quat_scalar",
+           "from_paper_order", "paper_rhs", "paper_step", "quat_from_euler", "quat_from_euler_scalar",
+           "quat_multiply", "quat_to_dcm", "residual_from_rotors", "rigid_body_rhs", "rigid_body_state",
+           "rigid_body_step", "rk4_step", "rotational_energy", "rotor_lag_step", "rotor_target_speed",
+           "wrap_angle_scalar"]
 
 
 @dataclass(frozen=True)
@@ -87,3 +103,288 @@ def paper_step(
     for _ in range(substeps):
         x = rk4_step(paper_rhs, x, h, torque, params, residual_rotor_speed, disturbance)
     return x
+
+
+# ---------------------------------------------------------------------------
+# Rigid-body model (quaternion state)
+# ---------------------------------------------------------------------------
+#
+# State layout (..., 7): [qw, qx, qy, qz, p, q, r] — unit quaternion of body FRD
+# w.r.t. NED (Hamilton convention, scalar first) and body rates in rad/s.
+#
+#   q̇ = ½ q ⊗ (0, ω)
+#   J ω̇ = τ + τ_ext − ω × Jω − ω × (0, 0, Jr Ω_r) − drag(ω)
+#
+# The gyroscopic term −ω × (0, 0, Jr Ω_r) = (−Jr q Ω_r, +Jr p Ω_r, 0) and the
+# Euler term −ω × Jω are exactly those of eqs. (1)–(3), so ω̇ reuses
+# `lumped_dynamics` (eq. 8); what differs from the paper model is the
+# kinematics: here p, q, r are body rates, not the Euler rates. (The reaction
+# torque Jr Ω̇_r about z of accelerating rotors is neglected, as in the paper.)
+# Drag is k·ω|ω| (opposing the motion) by default for this model.
+
+
+@dataclass(frozen=True)
+class RigidBodyParams:
+    """Rigid-body parameters; same meaning and units as `PaperPlantParams`.
+
+    signed_drag defaults to True here: drag torque −k·ω|ω| opposes the rotation.
+    """
+
+    inertia: np.ndarray
+    drag: np.ndarray
+    rotor_inertia: float | np.ndarray
+    residual_rotor_speed: float | np.ndarray
+    signed_drag: bool = True
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (..., 4) scalar-first quaternions."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+#: Euler ZYX [φ, θ, ψ] (rad, (...,3)) → unit quaternion [w, x, y, z] (body FRD w.r.t. NED).
+quat_from_euler = euler_to_quat
+#: Unit quaternion [w, x, y, z] (...,4) → Euler ZYX [φ, θ, ψ] rad (θ clamped to [−π/2, π/2]).
+euler_from_quat = quat_to_euler
+
+
+def quat_to_dcm(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix R (...,3,3) taking body FRD vectors to NED for unit quaternion q."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
+def rigid_body_state(angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """State (...,7) from Euler ZYX angles (rad) and body rates (rad/s)."""
+    return np.concatenate([quat_from_euler(angles), np.asarray(rates, dtype=float)], axis=-1)
+
+
+def rigid_body_rhs(
+    x: np.ndarray,
+    torque: np.ndarray,
+    params: RigidBodyParams,
+    residual_rotor_speed: np.ndarray | float | None = None,
+    disturbance: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """ẋ of the rigid body for state x (...,7), torque [u2,u3,u4] N·m (...,3), external torque N·m."""
+    omega_r = params.residual_rotor_speed if residual_rotor_speed is None else residual_rotor_speed
+    quat, rates = x[..., :4], x[..., 4:]
+    pure = np.concatenate([np.zeros(rates.shape[:-1] + (1,)), rates], axis=-1)
+    qdot = 0.5 * quat_multiply(quat, pure)
+    f = lumped_dynamics(rates, params.inertia, params.drag, params.rotor_inertia, omega_r,
+                        signed_drag=params.signed_drag)
+    wdot = (torque + disturbance) / params.inertia + f
+    return np.concatenate([qdot, wdot], axis=-1)
+
+
+def rigid_body_step(
+    x: np.ndarray,
+    torque: np.ndarray,
+    params: RigidBodyParams,
+    dt: float,
+    substeps: int = 1,
+    residual_rotor_speed: np.ndarray | float | None = None,
+    disturbance: np.ndarray | float = 0.0,
+) -> np.ndarray:
+    """Advance the rigid body by dt (s), inputs held, in `substeps` RK4 steps; the quaternion is
+    renormalised after each step."""
+    h = dt / substeps
+    for _ in range(substeps):
+        x = rk4_step(rigid_body_rhs, x, h, torque, params, residual_rotor_speed, disturbance)
+        norm = np.linalg.norm(x[..., :4], axis=-1, keepdims=True)
+        x = np.concatenate([x[..., :4] / norm, x[..., 4:]], axis=-1)
+    return x
+
+
+def rotational_energy(rates: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """½ ωᵀ J ω (J), for body rates (...,3) rad/s and principal inertia (...,3) kg·m²."""
+    rates = np.asarray(rates, dtype=float)
+    return 0.5 * np.sum(inertia * rates * rates, axis=-1)
+
+
+def angular_momentum_ned(x: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """Angular momentum R(q) J ω in NED (kg·m²/s) of rigid-body states x (...,7)."""
+    h_body = inertia * x[..., 4:]
+    return np.einsum("...ij,...j->...i", quat_to_dcm(x[..., :4]), h_body)
+
+
+# ---------------------------------------------------------------------------
+# Rotors: command → speed (first-order lag, bounded), eq. (4) forward elsewhere
+# ---------------------------------------------------------------------------
+
+
+def rotor_target_speed(command: np.ndarray, speed_min: float, speed_max: float,
+                       armed: bool | np.ndarray = True) -> np.ndarray:
+    """Commanded rotor speeds (rad/s) from normalised commands Ω_i/Ω_max ∈ [0, 1].
+
+    Non-finite commands count as 0, commands are clamped to [0, 1], the speed to
+    [Ω_min, Ω_max] when armed; disarmed rotors are commanded to 0 (stopped).
+    """
+    c = np.asarray(command, dtype=float)
+    c = np.clip(np.where(np.isnan(c), 0.0, c), 0.0, 1.0)
+    w = np.clip(c * speed_max, speed_min, speed_max)
+    return np.where(np.asarray(armed, dtype=bool)[..., None], w, 0.0)
+
+
+def rotor_lag_step(speed: np.ndarray, target: np.ndarray, time_constant: float,
+                   dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact step of the first-order lag τ Ω̇ = Ω_target − Ω over dt (s), target held.
+
+    Returns (speed at the end of the step, mean speed over the step), rad/s. The
+    mean is what the plant applies over the step (torques from eq. (4) forward);
+    time_constant 0 means ideal rotors (both equal the target).
+    """
+    target = np.asarray(target, dtype=float)
+    if time_constant <= 0.0:
+        return target.copy(), target.copy()
+    e = math.exp(-dt / time_constant)
+    frac = time_constant / dt * (1.0 - e)
+    diff = np.asarray(speed, dtype=float) - target
+    return target + diff * e, target + diff * frac
+
+
+# ---------------------------------------------------------------------------
+# Scalar single-vehicle steppers (the SITL server's hot path)
+# ---------------------------------------------------------------------------
+#
+# The same equations and the same RK4 as `paper_step` / `rigid_body_step`,
+# written on Python floats for one vehicle: a numpy call costs about a
+# microsecond, and a batch-friendly RK4 step of a 6-state makes ~100 of them.
+# tests/unit/test_plant.py keeps these equal to the numpy versions (to
+# rounding, ~1e-15 relative).
+
+
+class ScalarPaperStepper:
+    """`paper_step` for one vehicle on floats: state [φ, θ, ψ, p, q, r] (rad, rad/s) as a list."""
+
+    def __init__(self, params: PaperPlantParams) -> None:
+        j = np.broadcast_to(np.asarray(params.inertia, dtype=float), (3,))
+        k = np.broadcast_to(np.asarray(params.drag, dtype=float), (3,))
+        self.jx, self.jy, self.jz = (float(v) for v in j)
+        self.k4, self.k5, self.k6 = (float(v) for v in k)
+        self.jr = float(params.rotor_inertia)
+        self.omega_r = float(params.residual_rotor_speed)
+        self.signed = bool(params.signed_drag)
+
+    def _acc(self, p: float, q: float, r: float, a0: float, a1: float, a2: float,
+             jro: float) -> tuple[float, float, float]:
+        if self.signed:
+            d0, d1, d2 = self.k4 * p * abs(p), self.k5 * q * abs(q), self.k6 * r * abs(r)
+        else:
+            d0, d1, d2 = self.k4 * p * p, self.k5 * q * q, self.k6 * r * r
+        jx, jy, jz = self.jx, self.jy, self.jz
+        return (a0 + (q * r * (jy - jz) - d0 - jro * q) / jx,
+                a1 + (p * r * (jz - jx) - d1 + jro * p) / jy,
+                a2 + (p * q * (jx - jy) - d2) / jz)
+
+    def step(self, x: list[float], torque: tuple[float, float, float], dt: float, substeps: int = 1,
+             residual_rotor_speed: float | None = None,
+             disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[float]:
+        """Advance x by dt (s) with torque [u2,u3,u4] N·m and external torque held."""
+        jro = self.jr * (self.omega_r if residual_rotor_speed is None else residual_rotor_speed)
+        a0 = (torque[0] + disturbance[0]) / self.jx
+        a1 = (torque[1] + disturbance[1]) / self.jy
+        a2 = (torque[2] + disturbance[2]) / self.jz
+        f, g, s, p, q, r = x
+        h = dt / substeps
+        acc = self._acc
+        for _ in range(substeps):
+            k1 = acc(p, q, r, a0, a1, a2, jro)
+            p2, q2, r2 = p + 0.5 * h * k1[0], q + 0.5 * h * k1[1], r + 0.5 * h * k1[2]
+            k2 = acc(p2, q2, r2, a0, a1, a2, jro)
+            p3, q3, r3 = p + 0.5 * h * k2[0], q + 0.5 * h * k2[1], r + 0.5 * h * k2[2]
+            k3 = acc(p3, q3, r3, a0, a1, a2, jro)
+            p4, q4, r4 = p + h * k3[0], q + h * k3[1], r + h * k3[2]
+            k4 = acc(p4, q4, r4, a0, a1, a2, jro)
+            c = h / 6.0
+            f = f + c * (p + 2.0 * p2 + 2.0 * p3 + p4)
+            g = g + c * (q + 2.0 * q2 + 2.0 * q3 + q4)
+            s = s + c * (r + 2.0 * r2 + 2.0 * r3 + r4)
+            p = p + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            q = q + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            r = r + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        return [f, g, s, p, q, r]
+
+
+class ScalarRigidBodyStepper(ScalarPaperStepper):
+    """`rigid_body_step` for one vehicle on floats: state [qw, qx, qy, qz, p, q, r] as a list."""
+
+    def step(self, x: list[float], torque: tuple[float, float, float], dt: float, substeps: int = 1,
+             residual_rotor_speed: float | None = None,
+             disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[float]:
+        jro = self.jr * (self.omega_r if residual_rotor_speed is None else residual_rotor_speed)
+        a0 = (torque[0] + disturbance[0]) / self.jx
+        a1 = (torque[1] + disturbance[1]) / self.jy
+        a2 = (torque[2] + disturbance[2]) / self.jz
+        w, x1, y, z, p, q, r = x
+        h = dt / substeps
+        acc = self._acc
+        for _ in range(substeps):
+            c1 = (-0.5 * (x1 * p + y * q + z * r), 0.5 * (w * p + y * r - z * q),
+                  0.5 * (w * q + z * p - x1 * r), 0.5 * (w * r + x1 * q - y * p))
+            k1 = acc(p, q, r, a0, a1, a2, jro)
+            hh = 0.5 * h
+            w2, x2, y2, z2 = w + hh * c1[0], x1 + hh * c1[1], y + hh * c1[2], z + hh * c1[3]
+            p2, q2, r2 = p + hh * k1[0], q + hh * k1[1], r + hh * k1[2]
+            c2 = (-0.5 * (x2 * p2 + y2 * q2 + z2 * r2), 0.5 * (w2 * p2 + y2 * r2 - z2 * q2),
+                  0.5 * (w2 * q2 + z2 * p2 - x2 * r2), 0.5 * (w2 * r2 + x2 * q2 - y2 * p2))
+            k2 = acc(p2, q2, r2, a0, a1, a2, jro)
+            w3, x3, y3, z3 = w + hh * c2[0], x1 + hh * c2[1], y + hh * c2[2], z + hh * c2[3]
+            p3, q3, r3 = p + hh * k2[0], q + hh * k2[1], r + hh * k2[2]
+            c3 = (-0.5 * (x3 * p3 + y3 * q3 + z3 * r3), 0.5 * (w3 * p3 + y3 * r3 - z3 * q3),
+                  0.5 * (w3 * q3 + z3 * p3 - x3 * r3), 0.5 * (w3 * r3 + x3 * q3 - y3 * p3))
+            k3 = acc(p3, q3, r3, a0, a1, a2, jro)
+            w4, x4, y4, z4 = w + h * c3[0], x1 + h * c3[1], y + h * c3[2], z + h * c3[3]
+            p4, q4, r4 = p + h * k3[0], q + h * k3[1], r + h * k3[2]
+            c4 = (-0.5 * (x4 * p4 + y4 * q4 + z4 * r4), 0.5 * (w4 * p4 + y4 * r4 - z4 * q4),
+                  0.5 * (w4 * q4 + z4 * p4 - x4 * r4), 0.5 * (w4 * r4 + x4 * q4 - y4 * p4))
+            k4 = acc(p4, q4, r4, a0, a1, a2, jro)
+            c = h / 6.0
+            w = w + c * (c1[0] + 2.0 * c2[0] + 2.0 * c3[0] + c4[0])
+            x1 = x1 + c * (c1[1] + 2.0 * c2[1] + 2.0 * c3[1] + c4[1])
+            y = y + c * (c1[2] + 2.0 * c2[2] + 2.0 * c3[2] + c4[2])
+            z = z + c * (c1[3] + 2.0 * c2[3] + 2.0 * c3[3] + c4[3])
+            p = p + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            q = q + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            r = r + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            n = math.sqrt(w * w + x1 * x1 + y * y + z * z)
+            w, x1, y, z = w / n, x1 / n, y / n, z / n
+        return [w, x1, y, z, p, q, r]
+
+
+def euler_from_quat_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """`euler_from_quat` on floats: (φ, θ, ψ) rad."""
+    s = 2.0 * (w * y - z * x)
+    s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(s),
+            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def quat_from_euler_scalar(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """`quat_from_euler` on floats: (w, x, y, z)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def wrap_angle_scalar(a: float) -> float:
+    """`attctl.model.wrap_angle` on a float: (−π, π]."""
+    y = math.fmod(a + math.pi, 2.0 * math.pi)
+    if y < 0.0:
+        y += 2.0 * math.pi
+    y -= math.pi
+    return math.pi if y == -math.pi else y

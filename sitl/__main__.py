@@ -1,0 +1,8 @@
+"""`python -m sitl`: the plant emulator, same as `attctl sitl`."""
+
+import sys
+
+from sitl.server import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -729,6 +729,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("-c", "--config", help="SITL config YAML (see configs/sitl.yaml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set sim.speed=max")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="vehicle instance N (as PX4's -i): sysid N+1, UDP port 4560+N (pairs with "
+                        "`attctl run --instance N`); --set still overrides")
     p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
     return p
 
@@ -737,7 +740,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """`attctl sitl` / `python -m sitl`. Exit 0 on SIGINT/SIGTERM, 2 on config or port errors."""
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        cfg = load_sitl_config(args.config, args.set)
+        if not (0 <= args.instance <= 254):
+            raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
+        inst = [f"sim.sysid={args.instance + 1}", f"sim.port={4560 + args.instance}"] if args.instance else []
+        cfg = load_sitl_config(args.config, inst + list(args.set))
     except ConfigError as exc:
         print(f"attctl sitl: config error: {exc}", file=sys.stderr)
         return 2

@@ -303,6 +303,11 @@ class ControllerConfig:
     k2: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="gain k2, 1/s")
     exponent: str = field_("1/7", check=_check_exponent, doc="a = 2s-1, ratio of odd integers in (0,1)")
     smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
+    signed_drag: bool | None = field_(None, doc="drag model in f_ξ: k·ω|ω| (true) or k·ω² as printed (false); "
+                                                "null: printed with paper kinematics, signed with euler")
+    kinematics: str = field_("paper", choices=("paper", "euler"),
+                             doc="paper: body rates taken as Euler rates (p = φ̇, as the paper does) | "
+                                 "euler: η̇ = W(η) ω and the torque mapped through the rigid-body kinematics")
     rate_hz: float = field_(1000.0, lo=250.0, hi=2000.0, doc="control rate, Hz")
     lockstep: bool = field_(True, doc="tick on the SITL's state messages (sim time)")
     realtime_priority: int = field_(0, lo=0, hi=99, doc="SCHED_FIFO priority, 0 = off")
@@ -327,7 +332,11 @@ class ReferenceConfig:
 class SafetyConfig:
     auto_arm: bool = field_(False, doc="arm at start-up (demos)")
     setpoint_timeout: float = field_(0.5, lo=0.01, hi=60.0, doc="OFFBOARD setpoint loss → HOLD, s")
-    state_timeout: float = field_(0.2, lo=0.005, hi=10.0, doc="vehicle state loss → failsafe, s")
+    state_timeout: float = field_(0.2, lo=0.005, hi=10.0, doc="vehicle state loss → failsafe, s (real time)")
+    lockstep_state_timeout: float = field_(1.0, lo=0.05, hi=60.0,
+                                           doc="lockstep: no state for this long (wall s) → failsafe; the "
+                                               "simulated vehicle is frozen meanwhile, so this only detects a "
+                                               "dead or stalled simulator")
     quat_tolerance: float = field_(0.05, lo=1e-6, hi=0.5, doc="| |q| - 1 | accepted")
     max_rate: float = field_(50.0, lo=1.0, hi=1000.0, doc="|body rate| accepted from the vehicle, rad/s")
     idle_rotor_speed: float = field_(0.0, lo=0.0, hi=1e5, doc="rotor speed in state-loss failsafe, rad/s")

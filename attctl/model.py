@@ -136,3 +136,28 @@ def euler_to_quat(euler: np.ndarray) -> np.ndarray:
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     ], axis=-1)
+
+
+def euler_rate_matrix(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """W(φ, θ) with η̇ = W ω (Euler ZYX rates from body rates) and its inverse, for one attitude (rad).
+
+    W = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]],  W⁻¹ = [[1, 0, −sθ], [0, cφ, sφ cθ], [0, −sφ, cφ cθ]].
+    Singular at θ = ±π/2; callers keep away from it.
+    """
+    sp, cp = np.sin(angles[0]), np.cos(angles[0])
+    st, ct = np.sin(angles[1]), np.cos(angles[1])
+    tt = st / ct
+    W = np.array([[1.0, sp * tt, cp * tt], [0.0, cp, -sp], [0.0, sp / ct, cp / ct]])
+    W_inv = np.array([[1.0, 0.0, -st], [0.0, cp, sp * ct], [0.0, -sp, cp * ct]])
+    return W, W_inv
+
+
+def euler_rate_matrix_dot(angles: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
+    """Ẇ = ∂W/∂φ φ̇ + ∂W/∂θ θ̇ (1/s), so that η̈ = Ẇ ω + W ω̇."""
+    sp, cp = np.sin(angles[0]), np.cos(angles[0])
+    st, ct = np.sin(angles[1]), np.cos(angles[1])
+    tt, c2 = st / ct, ct * ct
+    dphi, dth = euler_rates[0], euler_rates[1]
+    dW_dphi = np.array([[0.0, cp * tt, -sp * tt], [0.0, -sp, -cp], [0.0, cp / ct, -sp / ct]])
+    dW_dth = np.array([[0.0, sp / c2, cp / c2], [0.0, 0.0, 0.0], [0.0, sp * st / c2, cp * st / c2]])
+    return dW_dphi * dphi + dW_dth * dth

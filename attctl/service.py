@@ -41,7 +41,14 @@ from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
 from attctl.laws import LAW_IDS, Reference, make_law
 from attctl.loop import FixedRateClock, RollingStats, apply_realtime
 from attctl.mixer import Mixer
-from attctl.model import euler_to_quat, quat_to_euler, wrap_angle
+from attctl.model import (
+    euler_rate_matrix,
+    euler_rate_matrix_dot,
+    euler_to_quat,
+    lumped_dynamics,
+    quat_to_euler,
+    wrap_angle,
+)
 from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
 from attctl.reference import SetpointFilter, level_reference, paper_trajectory
 
@@ -122,6 +129,14 @@ class Daemon:
         self.period = 1.0 / cfg.controller.rate_hz
         self.period_us = int(round(1e6 / cfg.controller.rate_hz))
         self.lockstep = cfg.controller.lockstep
+        self.euler_kinematics = cfg.controller.kinematics == "euler"
+        sd = cfg.controller.signed_drag
+        self.signed_drag = self.euler_kinematics if sd is None else sd
+        if self.signed_drag and not self.euler_kinematics:
+            raise ConfigError("controller.signed_drag: true needs controller.kinematics: euler (the paper laws "
+                              "use the printed k·ω² drag)")
+        self._inertia = self.airframe.inertia_array
+        self._drag = self.airframe.drag_array
         self._build_law()
         self.filter = SetpointFilter(self.live.filter_params())
         self.counters = Counters()
@@ -299,8 +314,6 @@ class Daemon:
             self.filter.reset(self.state.angles, np.clip(self.state.rates, -self.live.ref_rate_limit,
                                                          self.live.ref_rate_limit))
             self.hold_yaw = float(self.state.angles[2])
-        if self.last_tick_t is not None:
-            self.mode_entry_t = self.last_tick_t
 
     # ------------------------------------------------------------------ I/O
     def _send(self, link: mio.UdpLink, name: str, pkt: bytes, now: float, addr: tuple | None = None) -> None:
@@ -431,8 +444,11 @@ class Daemon:
         ok = st is not None and self.failsafe is None
         if ok:
             ref = self._reference(t, dt, st)
-            out = self.law.step(t, st.angles, st.rates, ref)
-            u = out.torque
+            if self.euler_kinematics:
+                u, out = self._euler_law(t, st, ref)
+            else:
+                out = self.law.step(t, st.angles, st.rates, ref)
+                u = out.torque
             if not np.isfinite(u).all():
                 self.counters.inc("nonfinite_torque")
                 u = np.zeros(3)
@@ -474,6 +490,24 @@ class Daemon:
         self.ticks += 1
         self.seq += 1
         self._record(t)
+
+    def _euler_law(self, t: float, st: VehicleState, ref: Reference):
+        """The law on Euler angles and Euler rates η̇ = W(η) ω, its torque mapped through the rigid-body
+        kinematics: the law asks for η̈* = u/J + f(η̇) (eq. 8), so ω̇* = W⁻¹(η̈* − Ẇ ω) and
+        τ = J (ω̇* − f(ω)). Near θ = ±π/2 (|cos θ| < 0.1) it falls back to the paper's p = φ̇."""
+        if abs(math.cos(st.angles[1])) < 0.1:
+            out = self.law.step(t, st.angles, st.rates, ref)
+            return out.torque, out
+        W, W_inv = euler_rate_matrix(st.angles)
+        eta_dot = W @ st.rates
+        out = self.law.step(t, st.angles, eta_dot, ref)
+        af, J = self.airframe, self._inertia
+        f_eta = lumped_dynamics(eta_dot, J, self._drag, af.rotor_inertia, af.residual_rotor_speed)
+        eta_ddot = out.torque / J + f_eta
+        omega_dot = W_inv @ (eta_ddot - euler_rate_matrix_dot(st.angles, eta_dot) @ st.rates)
+        f_body = lumped_dynamics(st.rates, J, self._drag, af.rotor_inertia, af.residual_rotor_speed,
+                                 signed_drag=self.signed_drag)
+        return J * (omega_dot - f_body), out
 
     def _reference(self, t: float, dt: float, st: VehicleState) -> Reference:
         mode = self.effective_mode()
@@ -752,7 +786,7 @@ class Daemon:
             return f"failsafe {self.failsafe}"
         if self.state is None:
             return "no vehicle state"
-        if now - self.state.received > self.live.state_timeout:
+        if now - self.state.received > self._state_timeout():
             return "vehicle state stale"
         return None
 
@@ -916,11 +950,15 @@ class Daemon:
                 "overruns": self.overruns, "lateness_us": self.lateness.summary(),
                 "compute_us": self.compute.summary(), "state_age_ms": age}
 
+    def _state_timeout(self) -> float:
+        """Wall-clock age (s) beyond which the vehicle state counts as lost."""
+        return self.cfg.safety.lockstep_state_timeout if self.lockstep else self.live.state_timeout
+
     def _check_state_age(self, now: float) -> None:
         st = self.state
         if st is None:
             return
-        stale = now - st.received > self.live.state_timeout
+        stale = now - st.received > self._state_timeout()
         if stale and self.failsafe is None:
             self.set_failsafe("state_lost")
         elif not stale and self.failsafe == "state_lost" and not self.lockstep:

@@ -34,6 +34,8 @@ controller:
   k2: 2.0
   exponent: 1/7
   smoothing_width: 0.1
+  signed_drag: null
+  kinematics: paper
   rate_hz: 1000.0
   lockstep: true
   realtime_priority: 0
@@ -48,6 +50,7 @@ safety:
   auto_arm: false
   setpoint_timeout: 0.5
   state_timeout: 0.2
+  lockstep_state_timeout: 1.0
   quat_tolerance: 0.05
   max_rate: 50.0
   idle_rotor_speed: 0.0

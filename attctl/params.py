@@ -86,7 +86,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ATC_REF_ACC", "ref_accel_limit", 0.1, 1000.0, False, "setpoint filter accel limit, rad/s²"),
     ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad"),
     ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s"),
-    ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s"),
+    ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
     ParamSpec("ATC_SR_HBEAT", "streams.heartbeat", 0.0, 50.0, False, "HEARTBEAT rate, Hz"),
     ParamSpec("ATC_SR_SYS", "streams.sys_status", 0.0, 50.0, False, "SYS_STATUS rate, Hz"),
     ParamSpec("ATC_SR_ATT", "streams.attitude", 0.0, 1000.0, False, "ATTITUDE rate, Hz"),

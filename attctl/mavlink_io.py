@@ -72,7 +72,7 @@ class UdpLink:
     """
 
     def __init__(self, endpoint: Endpoint | str, local_port: int = 0, peer_timeout: float = 10.0,
-                 name: str = "link") -> None:
+                 name: str = "link", reply_to_peers: bool = True) -> None:
         ep = parse_connection(endpoint) if isinstance(endpoint, str) else endpoint
         self.endpoint = ep
         self.name = name
@@ -98,6 +98,9 @@ class UdpLink:
             raise LinkError(f"{name}: cannot bind UDP port {port}: {exc.strerror}") from exc
         self.sock.setblocking(False)
         self.peers: dict[tuple, float] = {}
+        # An 'out' link with reply_to_peers=False sends only to its remote (the vehicle), never to
+        # whoever else wrote to it; an 'in' link always answers its peers.
+        self.reply_to_peers = reply_to_peers or self.remote is None
         self.send_errors = 0
         self.datagrams_in = 0
 
@@ -128,7 +131,7 @@ class UdpLink:
         stale = [a for a, t in self.peers.items() if now - t > self.peer_timeout]
         for a in stale:
             del self.peers[a]
-        tg = list(self.peers)
+        tg = list(self.peers) if self.reply_to_peers else []
         if self.remote is not None and not any(_same_addr(self.remote, a) for a in tg):
             tg.append(self.remote)
         return tg

@@ -38,19 +38,18 @@ import numpy as np
 
 from attctl import mavlink_io as mio
 from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
-from attctl.laws import LAW_IDS, Reference, make_law
+from attctl.fastpath import ScalarFilter, ScalarLaw, ScalarMixer, paper_reference, wrap
+from attctl.laws import LAW_IDS, Reference
 from attctl.loop import FixedRateClock, RollingStats, apply_realtime
-from attctl.mixer import Mixer
 from attctl.model import (
     euler_rate_matrix,
     euler_rate_matrix_dot,
     euler_to_quat,
     lumped_dynamics,
     quat_to_euler,
-    wrap_angle,
 )
 from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
-from attctl.reference import SetpointFilter, level_reference, paper_trajectory
+from attctl.reference import level_reference
 
 MAV = mio.MAV
 
@@ -89,12 +88,12 @@ def log(msg: str) -> None:
 
 @dataclass
 class VehicleState:
-    """Newest valid vehicle state: t (s, vehicle clock), angles [φ,θ,ψ] rad, rates [p,q,r] rad/s,
-    received (monotonic s)."""
+    """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
+    rad/s, received (monotonic s)."""
 
     t: float
-    angles: np.ndarray
-    rates: np.ndarray
+    angles: tuple[float, float, float]
+    rates: tuple[float, float, float]
     received: float
 
 
@@ -124,7 +123,8 @@ class Daemon:
         self.live = LiveSettings.from_config(cfg)
         self.airframe = cfg.airframe.model()
         af = self.airframe
-        self.mixer = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, af.rotor_speed_min, af.rotor_speed_max)
+        # The per-tick path uses the scalar twins of the numpy core (attctl.fastpath, tested equal to it).
+        self.mixer = ScalarMixer.from_airframe(af)
         self.thrust_max = 4.0 * af.thrust_coeff * af.rotor_speed_max**2
         self.period = 1.0 / cfg.controller.rate_hz
         self.period_us = int(round(1e6 / cfg.controller.rate_hz))
@@ -138,7 +138,7 @@ class Daemon:
         self._inertia = self.airframe.inertia_array
         self._drag = self.airframe.drag_array
         self._build_law()
-        self.filter = SetpointFilter(self.live.filter_params())
+        self.filter = ScalarFilter(self.live.filter_params())
         self.counters = Counters()
         self.running = True
 
@@ -150,13 +150,15 @@ class Daemon:
                 raise ConfigError(f"signing.key_file: {exc}") from exc
         self.signing = key is not None
         try:
-            self.sim = mio.UdpLink(cfg.links.sim, name="sim link", peer_timeout=5.0)
+            self.sim = mio.UdpLink(cfg.links.sim, name="sim link", peer_timeout=5.0, reply_to_peers=False)
             self.gcs = mio.UdpLink(cfg.links.gcs, local_port=cfg.links.gcs_local_port, name="GCS link")
             self.off = mio.UdpLink(cfg.links.offboard, local_port=cfg.links.offboard_local_port,
                                    name="offboard link")
         except ValueError as exc:
             raise ConfigError(f"links: {exc}") from exc
         self.sim_codec = mio.MavCodec(self.sysid, self.compid)
+        self.sim_peer: tuple | None = None
+        self.sim_peer_seen = 0.0
         self.gcs_codecs = {
             "gcs": mio.MavCodec(self.sysid, self.compid, key, cfg.signing.link_id),
             "off": mio.MavCodec(self.sysid, self.compid, key, cfg.signing.link_id),
@@ -211,7 +213,7 @@ class Daemon:
 
     # ------------------------------------------------------------------ setup
     def _build_law(self) -> None:
-        self.law = make_law(self.live.law, self.live.law_params(), self.airframe)
+        self.law = ScalarLaw(self.live.law, self.live.law_params(), self.airframe)
         self._law_version = self.live.version
 
     def _open_telemetry(self) -> None:
@@ -336,8 +338,25 @@ class Daemon:
         self.controls = ctl
 
     # ------------------------------------------------------------------ sim link
+    def _sim_sender_ok(self, addr: tuple, now: float) -> bool:
+        """Vehicle state is taken only from the vehicle: the configured sim remote (udpout), or for a
+        listening sim link the first sender, replaced only once it has been silent for the state timeout."""
+        if self.sim.remote is not None:
+            return mio._same_addr(addr, self.sim.remote)
+        if self.sim_peer is None or now - self.sim_peer_seen > self._state_timeout():
+            self.sim_peer = addr
+        if addr == self.sim_peer:
+            self.sim_peer_seen = now
+            return True
+        return False
+
     def _handle_sim(self, now: float) -> None:
-        for data, _addr in self.sim.recv(now, 64):
+        for data, addr in self.sim.recv(now, 64):
+            if not self._sim_sender_ok(addr, now):
+                self.counters.inc("sim_foreign")
+                self.event("Refused traffic on the sim link from a stranger", MAV.MAV_SEVERITY_WARNING,
+                           key="sim_foreign", min_interval=5.0)
+                continue
             msgs = self.sim_codec.decode(data)
             att = None
             t_us = None
@@ -371,22 +390,23 @@ class Daemon:
         """Validate an ATTITUDE (or HIL_STATE_QUATERNION) into a VehicleState; None if refused."""
         try:
             if m.get_type() == "ATTITUDE":
-                ang = np.array([m.roll, m.pitch, m.yaw], dtype=float)
+                ang = (float(m.roll), float(m.pitch), float(m.yaw))
                 if t_us is None:
                     t_us = int(m.time_boot_ms) * 1000
             else:
-                q = np.array(m.attitude_quaternion, dtype=float)
-                n = float(np.linalg.norm(q))
-                if not (np.isfinite(q).all() and abs(n - 1.0) <= self.cfg.safety.quat_tolerance):
+                q = [float(v) for v in m.attitude_quaternion]
+                n = math.sqrt(sum(v * v for v in q)) if all(map(math.isfinite, q)) else math.nan
+                if not abs(n - 1.0) <= self.cfg.safety.quat_tolerance:
                     self.counters.inc("state_rejected")
                     return None
-                ang = quat_to_euler(q / n)
-            rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed], dtype=float)
+                ang = tuple(quat_to_euler(np.array(q) / n).tolist())
+            rates = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
         except (AttributeError, TypeError, ValueError):
             self.counters.inc("state_rejected")
             return None
-        ok = (np.isfinite(ang).all() and np.isfinite(rates).all() and np.all(np.abs(ang) <= math.pi + 1e-3)
-              and np.all(np.abs(rates) <= self.cfg.safety.max_rate))
+        lim_a, lim_r = math.pi + 1e-3, self.cfg.safety.max_rate
+        ok = all(math.isfinite(a) and abs(a) <= lim_a for a in ang) and \
+            all(math.isfinite(r) and abs(r) <= lim_r for r in rates)
         if not ok:
             self.counters.inc("state_rejected")
             self.event("Vehicle state rejected (non-finite or out of range)", MAV.MAV_SEVERITY_WARNING,
@@ -445,28 +465,24 @@ class Daemon:
         if ok:
             ref = self._reference(t, dt, st)
             if self.euler_kinematics:
-                u, out = self._euler_law(t, st, ref)
+                u, z1, z2 = self._euler_law(st, ref)
             else:
-                out = self.law.step(t, st.angles, st.rates, ref)
-                u = out.torque
-            if not np.isfinite(u).all():
+                u, z1, z2 = self.law.step(st.angles, st.rates, ref.angle, ref.rate, ref.accel)
+            if not all(map(math.isfinite, u)):
                 self.counters.inc("nonfinite_torque")
-                u = np.zeros(3)
-            self.ref, self.z1, self.z2, self.torque_cmd = ref, out.z1, out.z2, u
+                u = (0.0, 0.0, 0.0)
+            self.ref, self.z1, self.z2, self.torque_cmd = ref, z1, z2, u
             sp = self.setpoint
             if self.effective_mode() == "OFFBOARD" and sp is not None and sp.thrust is not None:
                 thrust = sp.thrust * self.thrust_max
             else:
                 thrust = self.airframe.hover_thrust
         else:
-            u, thrust = np.zeros(3), 0.0
+            u, thrust = (0.0, 0.0, 0.0), 0.0
         if ok and self.armed:
-            alloc = self.mixer.allocate(thrust, u)
-            w = alloc.rotor_speed
-            self.torque = alloc.torque
-            self.thrust = float(alloc.thrust)
-            self.saturated = bool(alloc.saturated)
-            ctl = (w / self.airframe.rotor_speed_max).tolist()
+            w, self.thrust, self.torque, self.saturated = self.mixer.allocate(thrust, u)
+            wm = self.airframe.rotor_speed_max
+            ctl = [w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm]
             if not all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in ctl):  # never emitted
                 self.counters.inc("nonfinite_output")
                 ctl = [0.0] * 4
@@ -476,8 +492,8 @@ class Daemon:
             if not ok and self.armed:
                 idle = self.cfg.safety.idle_rotor_speed
             ctl = [idle / self.airframe.rotor_speed_max] * 4
-            self.rotor_speed = np.full(4, idle)
-            self.torque = np.zeros(3)
+            self.rotor_speed = (idle,) * 4
+            self.torque = (0.0, 0.0, 0.0)
             self.thrust = 0.0
             self.saturated = False
             if not self.armed and st is not None:
@@ -491,39 +507,37 @@ class Daemon:
         self.seq += 1
         self._record(t)
 
-    def _euler_law(self, t: float, st: VehicleState, ref: Reference):
+    def _euler_law(self, st: VehicleState, ref: Reference) -> tuple:
         """The law on Euler angles and Euler rates η̇ = W(η) ω, its torque mapped through the rigid-body
         kinematics: the law asks for η̈* = u/J + f(η̇) (eq. 8), so ω̇* = W⁻¹(η̈* − Ẇ ω) and
         τ = J (ω̇* − f(ω)). Near θ = ±π/2 (|cos θ| < 0.1) it falls back to the paper's p = φ̇."""
         if abs(math.cos(st.angles[1])) < 0.1:
-            out = self.law.step(t, st.angles, st.rates, ref)
-            return out.torque, out
+            return self.law.step(st.angles, st.rates, ref.angle, ref.rate, ref.accel)
         W, W_inv = euler_rate_matrix(st.angles)
         eta_dot = W @ st.rates
-        out = self.law.step(t, st.angles, eta_dot, ref)
+        u, z1, z2 = self.law.step(st.angles, eta_dot, ref.angle, ref.rate, ref.accel)
         af, J = self.airframe, self._inertia
         f_eta = lumped_dynamics(eta_dot, J, self._drag, af.rotor_inertia, af.residual_rotor_speed)
-        eta_ddot = out.torque / J + f_eta
+        eta_ddot = np.asarray(u) / J + f_eta
         omega_dot = W_inv @ (eta_ddot - euler_rate_matrix_dot(st.angles, eta_dot) @ st.rates)
         f_body = lumped_dynamics(st.rates, J, self._drag, af.rotor_inertia, af.residual_rotor_speed,
                                  signed_drag=self.signed_drag)
-        return J * (omega_dot - f_body), out
+        return tuple((J * (omega_dot - f_body)).tolist()), z1, z2
 
     def _reference(self, t: float, dt: float, st: VehicleState) -> Reference:
         mode = self.effective_mode()
         if mode == "TRAJECTORY":
-            ang, rate, acc, _ = paper_trajectory(t - (self.mode_entry_t or 0.0))
-            return Reference(wrap_angle(ang), rate, acc)
+            return Reference(*paper_reference(t - (self.mode_entry_t or 0.0)))
         if mode == "HOLD":
-            return self.filter.update(dt, np.array([0.0, 0.0, self.hold_yaw]))
+            return Reference(*self.filter.update(dt, (0.0, 0.0, self.hold_yaw)))
         sp = self.setpoint
         assert sp is not None
-        ff = np.where(np.isnan(sp.rates), 0.0, sp.rates)
+        ff = tuple(0.0 if math.isnan(v) else float(v) for v in sp.rates)
         if sp.angles is None:  # rate-only setpoint: integrate the commanded rates into the target
-            target = wrap_angle(self.filter.angle + ff * dt)
+            target = tuple(wrap(a + f * dt) for a, f in zip(self.filter.angle, ff, strict=True))
         else:
             target = sp.angles
-        return self.filter.update(dt, target, ff)
+        return Reference(*self.filter.update(dt, target, ff))
 
     def _check_setpoint(self, t: float) -> None:
         if self.mode != "OFFBOARD":
@@ -549,8 +563,8 @@ class Daemon:
         if not (need_tm or self.state_file):
             return
         st = self.state
-        ang = st.angles if st is not None else np.zeros(3)
-        rates = st.rates if st is not None else np.zeros(3)
+        ang = st.angles if st is not None else (0.0, 0.0, 0.0)
+        rates = st.rates if st is not None else (0.0, 0.0, 0.0)
         if self.state_file:
             row = [t, self.effective_mode(), int(self.armed), *ang, *rates, *self.ref.angle, *self.ref.rate,
                    *self.z1, *self.z2, *self.torque_cmd, *self.torque, self.thrust, *self.rotor_speed,
@@ -559,30 +573,45 @@ class Daemon:
         if need_tm:
             self.telemetry.publish_state(t, {
                 "t": t, "seq": self.seq, "law": self.live.law, "armed": self.armed,
-                "mode": self.effective_mode(), "attitude": ang.tolist(), "rates": rates.tolist(),
-                "ref": self.ref.angle.tolist(), "ref_rate": self.ref.rate.tolist(),
-                "z1": self.z1.tolist(), "z2": self.z2.tolist(), "torque": self.torque_cmd.tolist(),
-                "torque_applied": self.torque.tolist(), "thrust": self.thrust,
-                "rotor_speed": self.rotor_speed.tolist(), "saturated": self.saturated})
+                "mode": self.effective_mode(), "attitude": list(ang), "rates": list(rates),
+                "ref": [float(v) for v in self.ref.angle], "ref_rate": [float(v) for v in self.ref.rate],
+                "z1": [float(v) for v in self.z1], "z2": [float(v) for v in self.z2],
+                "torque": [float(v) for v in self.torque_cmd], "torque_applied": [float(v) for v in self.torque],
+                "thrust": self.thrust, "rotor_speed": [float(v) for v in self.rotor_speed],
+                "saturated": self.saturated})
 
     # ------------------------------------------------------------------ GCS links
-    def _handle_gcs(self, now: float) -> None:
-        for lname, link in self.links.items():
-            codec = self.gcs_codecs[lname]
-            for data, addr in link.recv(now, 64):
-                msgs = codec.decode(data)
-                if not msgs:
-                    self.counters.inc("gcs_malformed")
-                for m in msgs:
-                    if self.tlog is not None:
-                        self.tlog.write(bytes(m.get_msgbuf()))
-                    try:
-                        self._handle_msg(lname, link, codec, m, addr, now)
-                    except Exception as exc:  # a hostile message must never stop the loop
-                        self.counters.inc("gcs_handler_errors")
-                        log(f"handler error on {m.get_type()}: {type(exc).__name__}: {exc}")
-                        self.event(f"Refused {m.get_type()}: {type(exc).__name__}", MAV.MAV_SEVERITY_WARNING,
-                                   key="handler", min_interval=2.0)
+    def _handle_gcs(self, now: float, until: float) -> None:
+        """Handle GCS traffic in small batches until `until` (monotonic s) or the sockets are empty,
+        so that a flood on the GCS ports cannot starve the control tick."""
+        busy = True
+        while busy:
+            busy = False
+            for lname, link in self.links.items():
+                batch = link.recv(now, 8)
+                busy = busy or len(batch) == 8
+                self._handle_batch(lname, link, batch, now)
+            if time.monotonic() >= until:
+                if busy:
+                    self.counters.inc("gcs_deferred")
+                return
+
+    def _handle_batch(self, lname: str, link: mio.UdpLink, batch: list, now: float) -> None:
+        codec = self.gcs_codecs[lname]
+        for data, addr in batch:
+            msgs = codec.decode(data)
+            if not msgs:
+                self.counters.inc("gcs_malformed")
+            for m in msgs:
+                if self.tlog is not None:
+                    self.tlog.write(bytes(m.get_msgbuf()))
+                try:
+                    self._handle_msg(lname, link, codec, m, addr, now)
+                except Exception as exc:  # a hostile message must never stop the loop
+                    self.counters.inc("gcs_handler_errors")
+                    log(f"handler error on {m.get_type()}: {type(exc).__name__}: {exc}")
+                    self.event(f"Refused {m.get_type()}: {type(exc).__name__}", MAV.MAV_SEVERITY_WARNING,
+                               key="handler", min_interval=2.0)
 
     def _for_us(self, m, sys_field: str = "target_system", comp_field: str | None = "target_component") -> bool:
         ts = getattr(m, sys_field, 0)
@@ -715,7 +744,7 @@ class Daemon:
                 self._ack(lname, link, addr, now, m, cmd, R.MAV_RESULT_DENIED)
         elif cmd == R.MAV_CMD_DO_SET_MODE:
             mode = None
-            if int(p[0]) & R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and math.isfinite(p[1]) and math.isfinite(p[2]):
+            if all(math.isfinite(v) for v in p[:3]) and int(p[0]) & R.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 mode = self._decode_mode_numbers(int(p[1]), int(p[2]))
             if mode is None:
                 self.event(f"Mode {p[1]:g}/{p[2]:g} not supported", R.MAV_SEVERITY_WARNING)
@@ -879,8 +908,8 @@ class Daemon:
     def _send_stream(self, name: str, now: float, only: tuple | None = None) -> None:
         st = self.state
         tb = int((now - self.start_wall) * 1000) & 0xFFFFFFFF
-        ang = st.angles if st is not None else np.zeros(3)
-        rates = st.rates if st is not None else np.zeros(3)
+        ang = st.angles if st is not None else (0.0, 0.0, 0.0)
+        rates = st.rates if st is not None else (0.0, 0.0, 0.0)
         if name == "heartbeat":
             args = self._heartbeat_args()
         elif name == "sys_status":
@@ -1003,7 +1032,11 @@ class Daemon:
                 self._realtime_tick()
                 now = time.monotonic()
             if self.gcs.sock in readable or self.off.sock in readable:
-                self._handle_gcs(now)
+                if self.clock is not None:  # leave the next deadline alone
+                    until = self.clock.next_deadline - 0.25 * self.clock.period
+                else:  # lockstep: the SITL waits for us; answer it again within ~2 ms
+                    until = now + 0.002
+                self._handle_gcs(now, max(until, now + 50e-6))
             self._check_state_age(now)
             self._side_outputs(now)
         self.shutdown()

@@ -193,3 +193,47 @@ def wait_sim_time(path: Path, t: float, timeout: float = 60.0) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+# ---------------------------------------------------------------- reliability-suite helpers (added)
+def sitl_client_port(sitl: Proc, timeout: float = 10.0) -> int:
+    """The daemon's sim-link (ephemeral) UDP port: the SITL's newest `sitl: client 127.0.0.1:PORT` line."""
+    import re
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = re.findall(r"sitl: client 127\.0\.0\.1:(\d+)", sitl.text())
+        if found:
+            return int(found[-1])
+        time.sleep(0.05)
+    raise AssertionError("the SITL never reported a client:\n" + sitl.text()[-1500:])
+
+
+def daemon_local_ports(d: Proc, timeout: float = 10.0) -> tuple[int, int]:
+    """(GCS, offboard) local UDP ports of the daemon, from its start-up line."""
+    import re
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        mt = re.search(r"GCS \S+ \(local (\d+)\), offboard \S+ \(local (\d+)\)", d.text())
+        if mt:
+            return int(mt.group(1)), int(mt.group(2))
+        if not d.alive():
+            break
+        time.sleep(0.05)
+    raise AssertionError("no daemon start-up line:\n" + d.text()[-1500:])
+
+
+def sitl_counters(text: str, prefix: str = "sitl: exit") -> dict[str, int]:
+    """The counters of the SITL's last `prefix` line (`sitl: exit t=…s name=value …`)."""
+    for line in text.splitlines()[::-1]:
+        if line.startswith(prefix):
+            return {k: int(v) for k, v in (f.split("=", 1) for f in line.split()[3:]) if v.lstrip("-").isdigit()}
+    raise AssertionError(f"no {prefix!r} line in SITL output:\n" + text[-1500:])
+
+
+def read_csv_columns(path: Path) -> dict[str, list[float]]:
+    """A numeric CSV (e.g. the SITL truth record) as float columns."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}

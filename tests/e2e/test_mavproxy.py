@@ -50,7 +50,7 @@ def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
         c.expect("Received 19 parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
         c.sendline("param fetch")
         c.expect("Requested parameter list")
-        c.sendline("param show ATC_LAW")
+        c.sendline("param show ATC_*")
         c.expect(r"ATC_LAW\s+2\.0")
         c.sendline("param set ATC_K1 3")
         c.expect(r"AP: ATC_K1 = 3")

@@ -87,3 +87,7 @@ faults:
 truth:
   file: null               # write the true state per step to this .csv or .npz (columns: sitl/server.py)
   decimation: 1            # every n-th step
+  zenoh: false             # publish the truth (same columns) on Zenoh key sitl/<sysid>/truth
+  zenoh_hz: 50.0           # publication rate, Hz of sim time
+  zenoh_connect:           # Zenoh endpoints to connect to (the daemon listens on 7447 by default)
+  - tcp/127.0.0.1:7447

@@ -174,6 +174,9 @@ class FaultsConfig:
 class TruthConfig:
     file: str | None = field_(None, check=_check_truth_file, doc="truth record, .csv or .npz; null = off")
     decimation: int = field_(1, lo=1, hi=100000, doc="record every n-th step")
+    zenoh: bool = field_(False, doc="publish the truth on Zenoh key sitl/<sysid>/truth")
+    zenoh_hz: float = field_(50.0, lo=0.1, hi=2000.0, doc="truth publication rate, Hz of sim time")
+    zenoh_connect: list[str] = field_(["tcp/127.0.0.1:7447"], doc="Zenoh endpoints to connect to (peer mode)")
 
 
 @dataclass(frozen=True)

@@ -449,6 +449,15 @@ class SitlServer:
         self._rng_out = np.random.default_rng([f.seed, 1])
         self._rng_in = np.random.default_rng([f.seed, 2])
         self._truth_dec = cfg.truth.decimation
+        self.tm = None
+        self._tm_every = 1
+        if cfg.truth.zenoh:
+            from attctl.telemetry import Telemetry, TelemetrySettings
+
+            self.tm = Telemetry(TelemetrySettings(listen=(), connect=tuple(cfg.truth.zenoh_connect),
+                                                  key_prefix=f"sitl/{cfg.sim.sysid}", state_hz=0.0),
+                                log=lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
+            self._tm_every = max(1, int(round(1.0 / (cfg.truth.zenoh_hz * cfg.sim.dt))))
         self.speed = cfg.sim.speed_factor
         self._hb_period = 1.0 / cfg.sim.heartbeat_hz if cfg.sim.heartbeat_hz > 0 else math.inf
         self._status_period = cfg.sim.status_period if cfg.sim.status_period > 0 else math.inf
@@ -585,13 +594,18 @@ class SitlServer:
         finally:
             if self.truth is not None:
                 self.truth.close()
+            if self.tm is not None:
+                self.tm.close()
             self.status("sitl: exit")
             self.link.close()
         return self.exit_code
 
     def _step(self) -> None:
-        if self.truth is not None:
-            self._record(self.vehicle.step(True))
+        if self.truth is not None or self.tm is not None:
+            row = self.vehicle.step(True)
+            self._record(row)
+            if self.tm is not None and row[0] % self._tm_every == 0:
+                self.tm.publish("truth", dict(zip(TRUTH_COLUMNS, (float(v) for v in row), strict=True)))
         else:
             self.vehicle.step(False)
         self.counters.steps += 1

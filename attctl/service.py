@@ -329,11 +329,12 @@ class Daemon:
             self._send(link, lname, pkt, now)
 
     def _send_idle(self) -> None:
-        """Command idle rotors to the vehicle now (failsafe entry, shutdown)."""
-        idle = self.cfg.safety.idle_rotor_speed / self.airframe.rotor_speed_max
+        """Command idle rotors to the vehicle now (failsafe entry): `safety.idle_rotor_speed` when armed, else 0."""
+        idle = self.cfg.safety.idle_rotor_speed / self.airframe.rotor_speed_max if self.armed else 0.0
         ctl = [min(1.0, idle)] * 4 + [0.0] * 12
         tus = int(self.state.t * 1e6) if self.state is not None else 0
-        pkt = self.sim_codec.encode("hil_actuator_controls", tus, ctl, 0, 1 if self.lockstep else 0)
+        armed = MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        pkt = self.sim_codec.encode("hil_actuator_controls", tus, ctl, armed, 1 if self.lockstep else 0)
         self._send(self.sim, "sim", pkt, time.monotonic())
         self.controls = ctl
 
@@ -488,10 +489,9 @@ class Daemon:
                 ctl = [0.0] * 4
             self.rotor_speed = w
         else:
-            idle = 0.0 if not ok else 0.0
-            if not ok and self.armed:
-                idle = self.cfg.safety.idle_rotor_speed
-            ctl = [idle / self.airframe.rotor_speed_max] * 4
+            # disarmed: rotors 0; armed but in failsafe (no valid state): the configured idle speed
+            idle = self.cfg.safety.idle_rotor_speed if self.armed else 0.0
+            ctl = [min(1.0, idle / self.airframe.rotor_speed_max)] * 4
             self.rotor_speed = (idle,) * 4
             self.torque = (0.0, 0.0, 0.0)
             self.thrust = 0.0
@@ -499,7 +499,7 @@ class Daemon:
             if not self.armed and st is not None:
                 self._reset_reference()
         self.controls = ctl + [0.0] * 12
-        mode_flags = MAV.MAV_MODE_FLAG_SAFETY_ARMED if (self.armed and ok) else 0
+        mode_flags = MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
         flags = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if self.lockstep else 0
         pkt = self.sim_codec.encode("hil_actuator_controls", t_us, self.controls, mode_flags, flags)
         self._send(self.sim, "sim", pkt, time.monotonic())

@@ -74,3 +74,25 @@ def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
     assert out["disarmed"]
     log = d.text()
     assert "Mode OFFBOARD (command)" in log and "Mode HOLD (command)" in log
+
+
+def test_readme_mavsdk_example_runs(tmp_path: Path) -> None:
+    """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon."""
+    import subprocess
+
+    from daemon_harness import PY, ROOT
+
+    sim_port, off_port = free_udp_port(), free_udp_port()
+    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
+    try:
+        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"), f"udpin://127.0.0.1:{off_port}",
+                              str(free_tcp_port())], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    finally:
+        d.close()
+        sitl.close()
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "ATC_LAW = 2.0" in out.stdout
+    roll = float(out.stdout.split("roll ", 1)[1].split(" deg", 1)[0])
+    assert abs(roll - 10.0) < 1.0, out.stdout
+    assert "examples/mavsdk_offboard.py" in (ROOT / "README.md").read_text()

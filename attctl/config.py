@@ -311,6 +311,9 @@ class ControllerConfig:
     rate_hz: float = field_(1000.0, lo=250.0, hi=2000.0, doc="control rate, Hz")
     lockstep: bool = field_(True, doc="tick on the SITL's state messages (sim time)")
     realtime_priority: int = field_(0, lo=0, hi=99, doc="SCHED_FIFO priority, 0 = off")
+    spin_us: float = field_(0.0, lo=0.0, hi=2000.0,
+                            doc="real time: busy-wait this long before each deadline instead of sleeping "
+                                "(lower lateness for more CPU); 0 = always sleep")
     cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
 
     def law_params(self) -> LawParams:

@@ -1012,12 +1012,18 @@ class Daemon:
         if not self.lockstep:
             self.clock = FixedRateClock(cfg.controller.rate_hz)
         deadline_wall = None if self.max_wall is None else now + self.max_wall
+        spin = cfg.controller.spin_us * 1e-6
         while self.running:
             now = time.monotonic()
             if deadline_wall is not None and now >= deadline_wall:
                 break
             if self.clock is not None:
-                timeout = max(0.0, self.clock.time_to_deadline())
+                ttd = self.clock.time_to_deadline()
+                if 0.0 < ttd <= spin:  # the last stretch before the deadline: spin, don't sleep
+                    while self.clock.time_to_deadline() > 0.0:
+                        pass
+                    ttd = 0.0
+                timeout = max(0.0, ttd - spin)
             else:
                 timeout = 0.02
             timeout = min(timeout, max(0.0, min(self.next_stream.values(), default=now) - now), 0.02)

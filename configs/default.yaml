@@ -39,6 +39,7 @@ controller:
   rate_hz: 1000.0
   lockstep: true
   realtime_priority: 0
+  spin_us: 0.0
   cpu_affinity: []
 reference:
   bandwidth: 8.0

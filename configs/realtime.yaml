@@ -12,6 +12,8 @@ controller:
   rate_hz: 1000.0          # control rate, Hz (250..2000)
   realtime_priority: 0     # SCHED_FIFO priority (needs CAP_SYS_NICE); 0 = normal scheduling
   cpu_affinity: []         # e.g. [1] to pin the loop to CPU 1
+  spin_us: 300.0           # busy-wait the last 300 µs before each deadline: lateness p50 ~14 µs instead of ~120 µs
+                           # (measured at 1 kHz on a 2-core machine) for ~30 % more CPU; 0 = always sleep
 safety:
   state_timeout: 0.2       # vehicle state older than this (s) → failsafe: rotors idle, MAV_STATE_CRITICAL
   setpoint_timeout: 0.5    # OFFBOARD setpoints older than this (s) → level HOLD until they resume

@@ -383,12 +383,13 @@ def test_signing(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_realtime_mode(tmp_path: Path) -> None:
+@pytest.mark.parametrize("spin_us", [0, 300])
+def test_realtime_mode(tmp_path: Path, spin_us: int) -> None:
     """Real-time loop at 250 Hz against the real-time SITL: ticks at the rate, loop statistics reported."""
     sim_port, gcs_port = free_udp_port(), free_udp_port()
     sitl = start_sitl(tmp_path, sim_port, "sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
     d = start_daemon(tmp_path, sim_port, gcs_port, "controller.lockstep=false", "controller.rate_hz=250",
-                     "mode=HOLD", "safety.auto_arm=true", extra=["--duration", "3"])
+                     f"controller.spin_us={spin_us}", "mode=HOLD", "safety.auto_arm=true", extra=["--duration", "3"])
     try:
         assert d.p.wait(20) == 0, d.text()
         stats = final_stats(d.text())

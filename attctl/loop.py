@@ -12,7 +12,6 @@ on sim time; see attctl/service.py.
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable
@@ -107,7 +106,3 @@ def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None]) -
                 log("warning: cannot set timer slack")
         except OSError as exc:
             log(f"warning: cannot set timer slack: {exc}")
-
-
-def finite(x: float) -> bool:
-    return math.isfinite(x)

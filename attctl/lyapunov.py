@@ -14,8 +14,6 @@ Pure numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 
@@ -62,14 +60,3 @@ def settle_bound(V0: float, k1: float, k2: float, s: float, theta: float = 0.5) 
 def _check_theta(theta: float) -> None:
     if not (0.0 < theta < 1.0):
         raise ValueError(f"theta must lie in (0, 1), got {theta}")
-
-
-@dataclass(frozen=True)
-class LyapunovSummary:
-    """The checkable numbers of the analysis for one gain set and initial state."""
-
-    M: float
-    k_bar: float
-    theta: float
-    region_V: float
-    settle_bound_s: dict[str, float]

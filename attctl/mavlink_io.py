@@ -285,14 +285,6 @@ class TlogWriter:
         self._f.close()
 
 
-def message_fields(msg: MAVLinkMessage) -> dict[str, Any]:
-    """A message's fields as a dict (for logging and tests)."""
-    return msg.to_dict()
-
-
-Clock = Callable[[], float]
-
-
 # --- SITL helpers -------------------------------------------------------------
 # Pre-built MAVLink 2 packing/parsing for hot paths (the SITL's lockstep loop and
 # its benchmark client). They produce and accept exactly what pymavlink does for

@@ -89,7 +89,11 @@ class UdpLink:
                 if ep.host not in ("127.0.0.1", "localhost", "::1"):
                     bind_host = "::" if fam == socket.AF_INET6 else "0.0.0.0"
                 self.sock.bind((bind_host, local_port))
-                self.remote = (ep.host, ep.port)
+                # resolved once, so that replies can be matched to it by address
+                self.remote = (socket.getaddrinfo(ep.host, ep.port, fam, socket.SOCK_DGRAM)[0][4][0], ep.port)
+        except socket.gaierror as exc:
+            self.sock.close()
+            raise LinkError(f"{name}: cannot resolve host {ep.host!r}: {exc.strerror}") from exc
         except OSError as exc:
             self.sock.close()
             port = ep.port if ep.mode == "in" else local_port

@@ -856,7 +856,8 @@ class Daemon:
             self.live = set_param(self.live, name, value)
         except ParamError as exc:
             self.counters.inc("param_refused")
-            self.event(str(exc)[:50], MAV.MAV_SEVERITY_WARNING)
+            key = f"param:{name}" if name in PARAM_INDEX else "param:unknown"  # a flood says it once per 0.2 s
+            self.event(str(exc)[:50], MAV.MAV_SEVERITY_WARNING, key=key, min_interval=0.2)
             if name in PARAM_INDEX:
                 self._param_value(lname, link, addr, now, name)
             return

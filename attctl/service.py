@@ -89,21 +89,24 @@ def log(msg: str) -> None:
 @dataclass
 class VehicleState:
     """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
-    rad/s, received (monotonic s)."""
+    rad/s, received (monotonic s), t_us the vehicle time stamp exactly as sent (µs), which every
+    HIL_ACTUATOR_CONTROLS answering this state must carry."""
 
     t: float
     angles: tuple[float, float, float]
     rates: tuple[float, float, float]
     received: float
+    t_us: int
 
 
 @dataclass
 class Setpoint:
-    """Newest valid SET_ATTITUDE_TARGET, converted: angles rad (None = attitude ignored),
-    rates rad/s per axis (NaN = ignored), thrust 0..1 (None = ignored), t on the control clock."""
+    """Newest valid SET_ATTITUDE_TARGET, converted: angles rad (None = attitude ignored), body-rate
+    feed-forward rad/s (0 on ignored axes, clipped to the rate limit), thrust 0..1 (None = ignored),
+    t on the control clock."""
 
     angles: np.ndarray | None
-    rates: np.ndarray
+    rate_ff: tuple[float, float, float]
     thrust: float | None
     t: float
 
@@ -323,16 +326,17 @@ class Daemon:
         if self.tlog is not None:
             self.tlog.write(pkt)
 
-    def _broadcast(self, name_or_fn, now: float, *args) -> None:
+    def _broadcast(self, name: str, now: float, *args) -> None:
+        """Encode message `name` for each GCS link (each has its own codec/signing) and send it to all."""
         for lname, link in self.links.items():
-            pkt = self.gcs_codecs[lname].encode(name_or_fn, *args)
+            pkt = self.gcs_codecs[lname].encode(name, *args)
             self._send(link, lname, pkt, now)
 
     def _send_idle(self) -> None:
         """Command idle rotors to the vehicle now (failsafe entry): `safety.idle_rotor_speed` when armed, else 0."""
         idle = self.cfg.safety.idle_rotor_speed / self.airframe.rotor_speed_max if self.armed else 0.0
         ctl = [min(1.0, idle)] * 4 + [0.0] * 12
-        tus = int(self.state.t * 1e6) if self.state is not None else 0
+        tus = self.state.t_us if self.state is not None else 0
         armed = MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
         pkt = self.sim_codec.encode("hil_actuator_controls", tus, ctl, armed, 1 if self.lockstep else 0)
         self._send(self.sim, "sim", pkt, time.monotonic())
@@ -413,13 +417,13 @@ class Daemon:
             self.event("Vehicle state rejected (non-finite or out of range)", MAV.MAV_SEVERITY_WARNING,
                        key="state_rejected", min_interval=2.0)
             return None
-        return VehicleState(t_us * 1e-6, ang, rates, now)
+        return VehicleState(t_us * 1e-6, ang, rates, now, int(t_us))
 
     def _lockstep_tick(self, st: VehicleState, now: float) -> None:
         prev = self.state
         self.state = st
         if prev is not None:
-            dt_us = int(round((st.t - prev.t) * 1e6))
+            dt_us = st.t_us - prev.t_us
             if dt_us < 0:
                 self.event("Sim time went backwards: vehicle restarted; references re-anchored",
                            MAV.MAV_SEVERITY_NOTICE)
@@ -442,7 +446,7 @@ class Daemon:
         if self.failsafe == "state_lost":
             self.set_failsafe(None)
         t0 = time.perf_counter()
-        self.tick(st.t, int(round(st.t * 1e6)))
+        self.tick(st.t, st.t_us)
         self.compute.add((time.perf_counter() - t0) * 1e6)
 
     # ------------------------------------------------------------------ control tick
@@ -532,7 +536,7 @@ class Daemon:
             return Reference(*self.filter.update(dt, (0.0, 0.0, self.hold_yaw)))
         sp = self.setpoint
         assert sp is not None
-        ff = tuple(0.0 if math.isnan(v) else float(v) for v in sp.rates)
+        ff = sp.rate_ff
         if sp.angles is None:  # rate-only setpoint: integrate the commanded rates into the target
             target = tuple(wrap(a + f * dt) for a, f in zip(self.filter.angle, ff, strict=True))
         else:
@@ -713,10 +717,10 @@ class Daemon:
             self.counters.inc("setpoint_rejected")
             self.event(f"Setpoint rejected: {reason}", MAV.MAV_SEVERITY_WARNING, key="sp_rej", min_interval=1.0)
             return
-        rates = np.where(np.isnan(rates), np.nan, np.clip(rates, -self.live.ref_rate_limit,
-                                                          self.live.ref_rate_limit))
+        lim = self.live.ref_rate_limit
+        rate_ff = tuple(0.0 if math.isnan(v) else min(max(float(v), -lim), lim) for v in rates)
         t = self.last_tick_t if self.last_tick_t is not None else 0.0
-        self.setpoint = Setpoint(angles, rates, thrust, t)
+        self.setpoint = Setpoint(angles, rate_ff, thrust, t)
         self.counters.inc("setpoints")
 
     # commands
@@ -1056,9 +1060,7 @@ class Daemon:
         self.lateness.add(max(0.0, late) * 1e6)
         self.overruns = self.clock.overruns
         t = self.clock.start + self.clock.k * self.clock.period
-        st = self.state
-        if st is not None and t_start - st.received <= self.live.state_timeout and self.failsafe == "state_lost":
-            self.set_failsafe(None)
+        self._check_state_age(t_start)  # clear (or raise) the state-loss failsafe before this tick
         p0 = time.perf_counter()
         self.tick(t, int(t * 1e6))
         self.compute.add((time.perf_counter() - p0) * 1e6)
@@ -1067,7 +1069,7 @@ class Daemon:
         """Rotors commanded to zero first, then final statistics, then close everything."""
         self.armed = False
         for _ in range(3):
-            tus = int(self.state.t * 1e6) if self.state is not None else 0
+            tus = self.state.t_us if self.state is not None else 0
             pkt = self.sim_codec.encode("hil_actuator_controls", tus, [0.0] * 16, 0,
                                         1 if self.lockstep else 0)
             self._send(self.sim, "sim", pkt, time.monotonic())

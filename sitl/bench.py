@@ -214,11 +214,13 @@ def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
     with open(os.devnull, "w") as null, contextlib.redirect_stderr(null), contextlib.redirect_stdout(null):
         d = Daemon(cfg)
         try:
-            d.state = VehicleState(0.0, np.array([0.1, 0.2, 0.3]), np.array([0.1, 0.1, 0.1]), time.monotonic())
+            # as the daemon builds it from a state message: tuples of floats, the µs time stamp
+            d.state = VehicleState(0.0, (0.1, 0.2, 0.3), (0.1, 0.1, 0.1), time.monotonic(), 0)
             d.armed = True
 
             def one(k: int) -> None:
                 d.state.t = k * 1e-3
+                d.state.t_us = k * 1000
                 d.state.received = time.monotonic()
                 d.tick(k * 1e-3, k * 1000)
 

@@ -24,9 +24,9 @@ from typing import Any, TypeVar
 
 import yaml
 
-from attctl.laws import LAW_NAMES, LawParams, parse_exponent
-from attctl.model import Airframe
-from attctl.reference import FilterParams
+from attctl.core.laws import LAW_NAMES, LawParams, parse_exponent
+from attctl.core.model import Airframe
+from attctl.core.reference import FilterParams
 
 T = TypeVar("T")
 

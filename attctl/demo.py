@@ -20,7 +20,7 @@ What it does, per law flown (`--law all`: CBSC, SFTBSC, NFTBSC one after another
    its stderr tail is printed and the demo exits 1;
 5. writes DIR/metrics.json in `attctl paper`'s shape — {"dt", "duration", "laws": {law: {"roll" |
    "pitch" | "yaw": {settle_time_s, iae, u_peak, du_peak, final_error}}}} from the recorded z1 (rad)
-   and commanded torques u2..u4 (N·m) through `attctl.metrics.MetricsAccumulator` (the one metrics
+   and commanded torques u2..u4 (N·m) through `attctl.core.metrics.MetricsAccumulator` (the one metrics
    implementation), plus "runs" (wall time, ticks, sim/wall ratio, saturation) and, with several
    vehicles, "vehicles" {sysid: {law: ...}} ("laws" is then vehicle 1's) — the plots attitude.png
    (attitude vs reference), errors.png (z1), torques.png (commanded vs applied), rotors.png
@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from attctl.config import AttctlConfig, ConfigError, load_config
-from attctl.laws import LAW_LABELS, LAW_NAMES
-from attctl.metrics import CHANNELS, METRIC_NAMES, MetricsAccumulator
+from attctl.core.laws import LAW_LABELS, LAW_NAMES
+from attctl.core.metrics import CHANNELS, METRIC_NAMES, MetricsAccumulator
 
 #: Columns read back from the daemon's state record (attctl.service.STATE_HEADER).
 COLUMNS = ("t", "armed", "roll", "pitch", "yaw", "ref_roll", "ref_pitch", "ref_yaw", "z1_roll", "z1_pitch",

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 from attctl.config import AttctlConfig
-from attctl.laws import LAW_IDS, LAW_NAMES, LawParams, parse_exponent
-from attctl.reference import FilterParams
+from attctl.core.laws import LAW_IDS, LAW_NAMES, LawParams, parse_exponent
+from attctl.core.reference import FilterParams
 
 
 class ParamError(ValueError):

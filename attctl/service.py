@@ -38,18 +38,12 @@ import numpy as np
 
 from attctl import mavlink_io as mio
 from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
-from attctl.fastpath import ScalarFilter, ScalarLaw, ScalarMixer, paper_reference, wrap
-from attctl.laws import LAW_IDS, Reference
+from attctl.core.allocation import ScalarMixer
+from attctl.core.angles import euler_to_quat, quat_to_euler, wrap_angle_scalar
+from attctl.core.laws import LAW_IDS, AttitudeState, Reference, make_law
+from attctl.core.reference import ScalarFilter, level_reference, paper_reference_scalar
 from attctl.loop import FixedRateClock, RollingStats, apply_realtime
-from attctl.model import (
-    euler_rate_matrix,
-    euler_rate_matrix_dot,
-    euler_to_quat,
-    lumped_dynamics,
-    quat_to_euler,
-)
 from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
-from attctl.reference import level_reference
 
 MAV = mio.MAV
 
@@ -126,7 +120,7 @@ class Daemon:
         self.live = LiveSettings.from_config(cfg)
         self.airframe = cfg.airframe.model()
         af = self.airframe
-        # The per-tick path uses the scalar twins of the numpy core (attctl.fastpath, tested equal to it).
+        # The per-tick path uses the scalar forms of attctl.core (tested equal to the array forms).
         self.mixer = ScalarMixer.from_airframe(af)
         self.thrust_max = 4.0 * af.thrust_coeff * af.rotor_speed_max**2
         self.period = 1.0 / cfg.controller.rate_hz
@@ -216,7 +210,8 @@ class Daemon:
 
     # ------------------------------------------------------------------ setup
     def _build_law(self) -> None:
-        self.law = ScalarLaw(self.live.law, self.live.law_params(), self.airframe)
+        self.law = make_law(self.live.law, self.live.law_params(), self.airframe, scalar=True,
+                            kinematics=self.cfg.controller.kinematics, signed_drag=self.signed_drag)
         self._law_version = self.live.version
 
     def _open_telemetry(self) -> None:
@@ -469,10 +464,7 @@ class Daemon:
         ok = st is not None and self.failsafe is None
         if ok:
             ref = self._reference(t, dt, st)
-            if self.euler_kinematics:
-                u, z1, z2 = self._euler_law(st, ref)
-            else:
-                u, z1, z2 = self.law.step(st.angles, st.rates, ref.angle, ref.rate, ref.accel)
+            u, z1, z2 = self.law.step(t, AttitudeState(st.angles, st.rates), ref)
             if not all(map(math.isfinite, u)):
                 self.counters.inc("nonfinite_torque")
                 u = (0.0, 0.0, 0.0)
@@ -511,37 +503,20 @@ class Daemon:
         self.seq += 1
         self._record(t)
 
-    def _euler_law(self, st: VehicleState, ref: Reference) -> tuple:
-        """The law on Euler angles and Euler rates η̇ = W(η) ω, its torque mapped through the rigid-body
-        kinematics: the law asks for η̈* = u/J + f(η̇) (eq. 8), so ω̇* = W⁻¹(η̈* − Ẇ ω) and
-        τ = J (ω̇* − f(ω)). Near θ = ±π/2 (|cos θ| < 0.1) it falls back to the paper's p = φ̇."""
-        if abs(math.cos(st.angles[1])) < 0.1:
-            return self.law.step(st.angles, st.rates, ref.angle, ref.rate, ref.accel)
-        W, W_inv = euler_rate_matrix(st.angles)
-        eta_dot = W @ st.rates
-        u, z1, z2 = self.law.step(st.angles, eta_dot, ref.angle, ref.rate, ref.accel)
-        af, J = self.airframe, self._inertia
-        f_eta = lumped_dynamics(eta_dot, J, self._drag, af.rotor_inertia, af.residual_rotor_speed)
-        eta_ddot = np.asarray(u) / J + f_eta
-        omega_dot = W_inv @ (eta_ddot - euler_rate_matrix_dot(st.angles, eta_dot) @ st.rates)
-        f_body = lumped_dynamics(st.rates, J, self._drag, af.rotor_inertia, af.residual_rotor_speed,
-                                 signed_drag=self.signed_drag)
-        return tuple((J * (omega_dot - f_body)).tolist()), z1, z2
-
     def _reference(self, t: float, dt: float, st: VehicleState) -> Reference:
         mode = self.effective_mode()
         if mode == "TRAJECTORY":
-            return Reference(*paper_reference(t - (self.mode_entry_t or 0.0)))
+            return paper_reference_scalar(t - (self.mode_entry_t or 0.0))
         if mode == "HOLD":
-            return Reference(*self.filter.update(dt, (0.0, 0.0, self.hold_yaw)))
+            return self.filter.update(dt, (0.0, 0.0, self.hold_yaw))
         sp = self.setpoint
         assert sp is not None
         ff = sp.rate_ff
         if sp.angles is None:  # rate-only setpoint: integrate the commanded rates into the target
-            target = tuple(wrap(a + f * dt) for a, f in zip(self.filter.angle, ff, strict=True))
+            target = tuple(wrap_angle_scalar(a + f * dt) for a, f in zip(self.filter.angle, ff, strict=True))
         else:
             target = sp.angles
-        return Reference(*self.filter.update(dt, target, ff))
+        return self.filter.update(dt, target, ff)
 
     def _check_setpoint(self, t: float) -> None:
         if self.mode != "OFFBOARD":
@@ -1010,6 +985,11 @@ class Daemon:
             f"sim {cfg.links.sim}, GCS {cfg.links.gcs} (local {self.gcs.local_address[1]}), "
             f"offboard {cfg.links.offboard} (local {self.off.local_address[1]})"
             + (", signing on" if self.signing else ""))
+        # The machine-readable line whoever started us waits for: every socket is bound.
+        ready = {"sysid": self.sysid, "sim_local_port": self.sim.local_address[1],
+                 "gcs_local_port": self.gcs.local_address[1], "offboard_local_port": self.off.local_address[1],
+                 "zenoh_listen": self.telemetry.endpoints["listen"] if self.telemetry is not None else []}
+        log("ready " + json.dumps(ready))
         now = time.monotonic()
         self._send(self.sim, "sim", self.sim_codec.encode("heartbeat", *self._heartbeat_args()), now)
         self._send_heartbeats(now)

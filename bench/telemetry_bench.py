@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/telemetry_bench.py [--ticks 4000] [--phase-s 2] [--json FILE]
 
-1. Caller cost. A paced 1 kHz loop (sleep to each deadline) runs one NFTBSC law step (attctl.laws), builds
+1. Caller cost. A paced 1 kHz loop (sleep to each deadline) runs one NFTBSC law step (attctl.core.laws), builds
    the DESIGN.md state sample (numpy arrays) and hands it to one of:
    `noop` (a Python function with the same signature — the baseline), `disabled` (Telemetry with
    enabled=False), `100Hz` (state_hz=100: one call in ten enqueues), `every` (state_hz=0: every call).
@@ -33,8 +33,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from attctl.laws import LawParams, Reference, make_law  # noqa: E402
-from attctl.model import Airframe  # noqa: E402
+from attctl.core.laws import LawParams, Reference, make_law  # noqa: E402
+from attctl.core.model import Airframe  # noqa: E402
 from attctl.telemetry import Telemetry, TelemetrySettings, zenoh_config_json  # noqa: E402
 
 RATES_HZ = (500, 1000, 2000, 5000, 10000, 20000, 40000)

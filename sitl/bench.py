@@ -1,11 +1,11 @@
 """`attctl bench [--json FILE] [--quick]`: performance figures, measured the same way every time.
 
 Figures (µs unless said; each `{median, p99, max}` over repeated runs unless said):
-- law_step_us      one control-law step per law, the scalar fast path (attctl.fastpath.ScalarLaw);
+- law_step_us      one control-law step per law, the scalar form (attctl.core.laws.ScalarBacksteppingLaw);
 - allocation_us    one eq. (4) allocation with desaturation (ScalarMixer);
 - tick_us          the tick's compute: reference filter + law + allocation + HIL_ACTUATOR_CONTROLS encoding
                    (attctl.mavlink_io.MavCodec.encode), on the fast path;
-- baseline         the same three on the vectorised numpy core called once per tick (ControlLaw.step,
+- baseline         the same three on the vectorised numpy core called once per tick (BacksteppingLaw.step,
                    Mixer.allocate, SetpointFilter.update: the straightforward numpy-per-call implementation,
                    what the daemon's tick calls unless it is wired to the fast path), their ratios
                    (vectorised / scalar), and Daemon.tick itself as it stands;
@@ -108,32 +108,32 @@ def _states(n: int, seed: int = 1) -> list[tuple]:
 
 def micro_figures(samples: int) -> dict[str, Any]:
     """Law step, allocation and tick compute, scalar fast path and vectorised core."""
-    from attctl.fastpath import ScalarFilter, ScalarLaw, ScalarMixer
-    from attctl.laws import ControlLaw, LawParams, Reference
+    from attctl.core.allocation import Mixer, ScalarMixer
+    from attctl.core.laws import AttitudeState, BacksteppingLaw, LawParams, Reference, ScalarBacksteppingLaw
+    from attctl.core.model import Airframe
+    from attctl.core.reference import FilterParams, ScalarFilter, SetpointFilter
     from attctl.mavlink_io import MavCodec
-    from attctl.mixer import Mixer
-    from attctl.model import Airframe
-    from attctl.reference import FilterParams, SetpointFilter
 
     af, lp, fp = Airframe(), LawParams(), FilterParams()
     states = _states(256)
     m = len(states)
     arr = [tuple(np.array(v) for v in s) for s in states]
     refs = [Reference(a[2], a[3], a[4]) for a in arr]
+    sstates = [(AttitudeState(s[0], s[1]), Reference(s[2], s[3], s[4])) for s in states]
+    astates = [AttitudeState(a[0], a[1]) for a in arr]
     fast_law, vec_law, vec_step = {}, {}, {}
     law_fast, law_vec = {}, {}
     for name in LAWS:
-        sl = ScalarLaw(name, lp, af)
-        vl = ControlLaw(name, lp, af)
+        sl = ScalarBacksteppingLaw(name, lp, af)
+        vl = BacksteppingLaw(name, lp, af)
         fast_law[name], vec_law[name] = sl, vl
 
         def f_fast(i: int, sl=sl) -> None:
-            s = states[i % m]
-            sl.step(s[0], s[1], s[2], s[3], s[4])
+            st, ref = sstates[i % m]
+            sl.step(0.0, st, ref)
 
         def f_vec(i: int, vl=vl) -> None:
-            a = arr[i % m]
-            vl.step(0.0, a[0], a[1], refs[i % m])
+            vl.step(0.0, astates[i % m], refs[i % m])
 
         law_fast[name] = _time_calls(f_fast, samples)
         law_vec[name] = _time_calls(f_vec, samples)
@@ -143,7 +143,7 @@ def micro_figures(samples: int) -> dict[str, Any]:
     mixer = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, af.rotor_speed_min, af.rotor_speed_max)
     smixer = ScalarMixer.from_airframe(af)
     # Demands: the torques the NFTBSC law asks for in these situations (some saturate).
-    torques = [fast_law["nftbsc"].step(*s)[0] for s in states]
+    torques = [fast_law["nftbsc"].step(0.0, *s)[0] for s in sstates]
     torques_arr = [np.array(t) for t in torques]
     alloc_fast = _time_calls(lambda i: smixer.allocate(hover, torques[i % m]), samples)
     alloc_vec = _time_calls(lambda i: mixer.allocate(hover, torques_arr[i % m]), samples)
@@ -157,17 +157,15 @@ def micro_figures(samples: int) -> dict[str, Any]:
     sl, vl = fast_law["nftbsc"], vec_law["nftbsc"]
 
     def tick_fast(i: int) -> bytes:
-        s = states[i % m]
-        ra, rr, racc = sfilt.update(1e-3, target_f)
-        u, _, _ = sl.step(s[0], s[1], ra, rr, racc)
+        ref = sfilt.update(1e-3, target_f)
+        u, _, _ = sl.step(0.0, sstates[i % m][0], ref)
         w, _, _, _ = smixer.allocate(hover, u)
         ctl = [w[0] / w_max, w[1] / w_max, w[2] / w_max, w[3] / w_max] + zeros12
         return codec_f.encode("hil_actuator_controls", i * 1000, ctl, 128, 1)
 
     def tick_vec(i: int) -> bytes:
-        a = arr[i % m]
         ref = vfilt.update(1e-3, target_v)
-        out = vl.step(0.0, a[0], a[1], ref)
+        out = vl.step(0.0, astates[i % m], ref)
         al = mixer.allocate(hover, out.torque)
         ctl = (al.rotor_speed / w_max).tolist() + zeros12
         return codec_v.encode("hil_actuator_controls", i * 1000, ctl, 128, 1)
@@ -190,7 +188,7 @@ def micro_figures(samples: int) -> dict[str, Any]:
         "tick_us": tick,
         "encode_us": spread(encode),
         "baseline": {
-            "what": "vectorised numpy core called once per tick (ControlLaw.step, Mixer.allocate, "
+            "what": "vectorised numpy core called once per tick (BacksteppingLaw.step, Mixer.allocate, "
                     "SetpointFilter.update); ratio = baseline median / fast-path median",
             "law_step_us": base_law,
             "allocation_us": base_alloc,
@@ -236,8 +234,8 @@ def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
 
 def offline_runs_per_s(reps: int, run_s: float) -> float:
     """Paper runs per second: (run_s / 10 s) per wall second of simulate_paper (NFTBSC, 1 ms), median of reps."""
-    from attctl.laws import LawParams
-    from attctl.model import Airframe
+    from attctl.core.laws import LawParams
+    from attctl.core.model import Airframe
     from sitl.experiments import simulate_paper
 
     af, lp = Airframe(), LawParams()

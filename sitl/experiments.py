@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from attctl.laws import LAW_LABELS, LAW_NAMES, LawParams, law_torque
-from attctl.lyapunov import bound_M, k_bar, lyapunov_V, region_V, settle_bound
-from attctl.metrics import CHANNELS, MetricsAccumulator
-from attctl.model import Airframe
-from attctl.reference import paper_trajectory
+from attctl.core.laws import LAW_LABELS, LAW_NAMES, LawParams, law_torque
+from attctl.core.lyapunov import bound_M, k_bar, lyapunov_V, region_V, settle_bound
+from attctl.core.metrics import CHANNELS, MetricsAccumulator
+from attctl.core.model import Airframe
+from attctl.core.reference import paper_trajectory
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
 
 

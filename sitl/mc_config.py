@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from attctl.config import AirframeConfig, field_
-from attctl.laws import LAW_NAMES, LawParams, parse_exponent
-from attctl.model import GRAVITY
+from attctl.core.laws import LAW_NAMES, LawParams, parse_exponent
+from attctl.core.model import GRAVITY
 
 DIST_KINDS = ("const", "uniform", "normal", "choice")
 

@@ -7,10 +7,10 @@ uncertainties (configs/montecarlo.yaml, sitl/mc_config.py): true inertia and dra
 output delay of whole control periods, the control period (a discrete set), a
 first-order rotor lag and the rotor-speed limits of the eq. (4) allocation.
 One numpy array holds a batch of runs; there is no Python loop over runs. A
-control step is: measured state (true + noise) → `attctl.laws.law_torque`
-(nominal model) → delay line → eq. (4) allocation (`attctl.mixer.Mixer`) →
+control step is: measured state (true + noise) → `attctl.core.laws.law_torque`
+(nominal model) → delay line → eq. (4) allocation (`attctl.core.allocation.Mixer`) →
 rotor lag → `sitl.plant.paper_step` (RK4, torque held) → divergence check →
-`attctl.metrics.MetricsAccumulator` (the one metrics implementation, fed the
+`attctl.core.metrics.MetricsAccumulator` (the one metrics implementation, fed the
 true z1 and the commanded torque, as `attctl paper` does).
 
 Reproducibility. Runs are cut into batches of `batch_size` (part of the study's
@@ -37,7 +37,7 @@ the local process pool (`--workers`) is built here.
 
 Outputs (in --out): results.npz (every draw and per-run metric array, keys
 `draw_<name>` and `<law>_<metric>`), results.csv (one row per run and law: run
-index, law, the draws, the per-axis metrics of attctl.metrics, longest
+index, law, the draws, the per-axis metrics of attctl.core.metrics, longest
 saturation, divergence, success), summary.json / summary.md (per law: success
 rate with a 95 % Wilson interval against the stated spec, divergence count,
 settle-time, peak-torque and saturation percentiles, success by control period,
@@ -50,16 +50,15 @@ Speed: demands strictly inside the rotor limits are realised exactly by eq. (4)
 `Mixer.allocate` (desaturation), with their own per-run limits.
 
 Rotor lag: the first-order lag τ Ω̇ = Ω_cmd − Ω is stepped exactly over each
-control period inline (per-run τ), with the same formula as
-`sitl.plant.rotor_lag_step`: Ω ← Ω_cmd + (Ω − Ω_cmd) e^{−dt/τ}, and the plant
-is driven by the eq. (4) torques of the mean speed over the step,
+control period in place (per-run τ) by `attctl.core.rotors.RotorLag`:
+Ω ← Ω_cmd + (Ω − Ω_cmd) e^{−dt/τ}, and the plant is driven by the eq. (4)
+torques (`attctl.core.allocation.wrench`) of the mean speed over the step,
 Ω_cmd + (Ω − Ω_cmd) (τ/dt)(1 − e^{−dt/τ}).
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
 import json
 import math
@@ -73,10 +72,12 @@ from pathlib import Path
 import numpy as np
 
 from attctl.config import ConfigError, build, merge, parse_set, read_yaml, to_dict
-from attctl.laws import LAW_LABELS, LAW_NAMES, law_torque
-from attctl.metrics import CHANNELS, METRIC_NAMES, MetricsAccumulator
-from attctl.mixer import Mixer
-from attctl.reference import paper_trajectory
+from attctl.core.allocation import Mixer, wrench
+from attctl.core.angles import wrap_angle
+from attctl.core.laws import LAW_LABELS, LAW_NAMES, law_torque
+from attctl.core.metrics import CHANNELS, METRIC_NAMES, MetricsAccumulator
+from attctl.core.reference import paper_trajectory
+from attctl.core.rotors import RotorLag
 from sitl.mc_config import DRAW_SPECS, VECTOR_DRAWS, MonteCarloConfig
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
 
@@ -272,18 +273,6 @@ def paths(cfg: MonteCarloConfig) -> Paths:
     )
 
 
-def subset_mixer(mixer: Mixer, rows: np.ndarray) -> Mixer:
-    """`mixer` (per-run limits (B,)) restricted to the runs `rows`: equal to constructing
-    Mixer(..., rotor_speed_min[rows], rotor_speed_max[rows]) without its set-up cost
-    (tests/unit/test_montecarlo.py checks the equality)."""
-    sub = copy.copy(mixer)
-    sub.rotor_speed_min = mixer.rotor_speed_min[rows]
-    sub.rotor_speed_max = mixer.rotor_speed_max[rows]
-    sub.t_min = mixer.t_min[rows]
-    sub.t_max = mixer.t_max[rows]
-    return sub
-
-
 def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
                    progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
     """Fly `law` for every run in `d` (all with control period dt, s); per-run metrics.
@@ -316,7 +305,6 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
         sig[:, 3:] = d.rate_noise_std[:, None]
         meas = np.empty((B, 6))
         z1_true = np.empty((B, 3))
-        wrap_tmp = np.empty((B, 3))
     if p.delay:
         L = p.delay
         line = np.zeros((L * B, 3))  # torque commands of the last L periods; zero before the start
@@ -341,15 +329,11 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
             run_mixer = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, d.rotor_speed_min, d.rotor_speed_max)
         tmp = np.empty((B, 4))
     if p.lag:
-        tau = d.rotor_lag_tau
-        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            e_full = np.exp(-dt / np.maximum(tau, 1e-300))
-            frac = np.where(tau > 0, tau / dt * (1.0 - e_full), 0.0)
-        e_full, frac = e_full[:, None], frac[:, None]
+        lag = RotorLag(d.rotor_lag_tau, dt)
         w = np.full((B, 4), math.sqrt(af.hover_thrust / (4.0 * c)))  # rotor speeds, start at hover
         w_cmd = np.empty((B, 4))
-        diff = np.empty((B, 4))
-        tq_lag = np.empty((B, 3))
+        w_mean = np.empty((B, 4))
+        wr = np.empty((B, 4))
 
     with np.errstate(all="ignore"):
         for k in range(n):
@@ -358,12 +342,9 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
                 meas += x
                 u, z1, _ = law_torque(law, meas[:, :3], meas[:, 3:], ref[k], ref_rate[k], ref_acc[k], lp,
                                       j0, k0, jr0, om0)
-                # true tracking error for the metrics (|z1| only, so a round-based wrap is enough)
+                # true tracking error for the metrics
                 np.subtract(x[:, :3], ref[k], out=z1_true)
-                np.multiply(z1_true, 1.0 / (2.0 * np.pi), out=wrap_tmp)
-                np.rint(wrap_tmp, out=wrap_tmp)
-                wrap_tmp *= 2.0 * np.pi
-                z1_true -= wrap_tmp
+                wrap_angle(z1_true, out=z1_true)
             else:
                 u, z1, _ = law_torque(law, x[:, :3], x[:, 3:], ref[k], ref_rate[k], ref_acc[k], lp,
                                       j0, k0, jr0, om0)
@@ -395,7 +376,7 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
                     # numpy's matmul takes another (BLAS gemv) route for a single row, rounding the
                     # last bit differently; two rows keep a run's arithmetic independent of its batch.
                     rows = np.repeat(idx, 2) if m == 1 else idx
-                    mx = subset_mixer(run_mixer, rows) if p.varying_limits else mixer
+                    mx = run_mixer.subset(rows) if p.varying_limits else mixer
                     al = mx.allocate(thrust, u_cmd[rows])
                     sat = no_sat.copy()
                     sat[idx] = al.saturated[:m]
@@ -405,23 +386,11 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
                         tq = u_cmd.copy()
                         tq[idx] = al.torque[:m]
                 if p.lag:
-                    # Exact first-order lag step; the plant sees the mean speed over the period.
-                    np.subtract(w, w_cmd, out=diff)
-                    np.multiply(diff, frac, out=tmp)
-                    tmp += w_cmd
-                    np.multiply(diff, e_full, out=w)
-                    w += w_cmd
-                    tmp *= tmp
-                    tmp *= c  # per-rotor thrust cΩ² (N) of the mean speed
-                    # eq. (4) rows 2–4: u2 = l(T2 − T4), u3 = l(T3 − T1), u4 = b(−T1 + T2 − T3 + T4)
-                    np.subtract(tmp[:, 1], tmp[:, 3], out=tq_lag[:, 0])
-                    np.subtract(tmp[:, 2], tmp[:, 0], out=tq_lag[:, 1])
-                    tq_lag[:, 0:2] *= el
-                    np.subtract(tmp[:, 1], tmp[:, 0], out=tq_lag[:, 2])
-                    tq_lag[:, 2] -= tmp[:, 2]
-                    tq_lag[:, 2] += tmp[:, 3]
-                    tq_lag[:, 2] *= yb
-                    tq = tq_lag
+                    # Exact first-order lag step; the plant sees the eq. (4) torques of the mean speed.
+                    lag.step_into(w, w_cmd, w_mean)
+                    w_mean *= w_mean
+                    w_mean *= c  # per-rotor thrust cΩ² (N) of the mean speed
+                    tq = wrench(w_mean, el, yb, out=wr)[:, 1:]
             else:
                 tq = u_cmd
             if any_frozen:

@@ -11,7 +11,7 @@ The torque is held constant over each integration step (zero-order hold).
 kinematics with body rates (see the section below). Rotors: first-order lag
 from command to speed, bounded (`rotor_target_speed`, `rotor_lag_step`);
 Ω_r from the rotors is `residual_from_rotors` (Ω1 − Ω2 + Ω3 − Ω4, re-exported
-from attctl.model), passed as `residual_rotor_speed` to either model.
+from attctl.core.model), passed as `residual_rotor_speed` to either model.
 Scalar single-vehicle steppers (`ScalarPaperStepper`, `ScalarRigidBodyStepper`)
 implement the same RK4 on floats for the SITL server's hot path.
 """
@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from attctl.model import euler_to_quat, lumped_dynamics, quat_to_euler, residual_from_rotors
+from attctl.core.angles import euler_to_quat, quat_multiply, quat_to_dcm
+from attctl.core.model import lumped_dynamics, lumped_dynamics_scalar
 
 #: The paper's initial state x(0) = [φ, p, θ, q, ψ, r] of section IV.
 PAPER_X0_PAPER_ORDER = (0.39, 0.48, 0.25, 1.0, 0.3, 0.1)
@@ -38,11 +39,8 @@ def from_paper_order(x: np.ndarray | tuple[float, ...]) -> np.ndarray:
 PAPER_X0 = from_paper_order(PAPER_X0_PAPER_ORDER)
 
 __all__ = ["PAPER_X0", "PAPER_X0_PAPER_ORDER", "PaperPlantParams", "RigidBodyParams", "ScalarPaperStepper",
-           "ScalarRigidBodyStepper", "angular_momentum_ned", "euler_from_quat", "euler_from_quat_scalar",
-           "from_paper_order", "paper_rhs", "paper_step", "quat_from_euler", "quat_from_euler_scalar",
-           "quat_multiply", "quat_to_dcm", "residual_from_rotors", "rigid_body_rhs", "rigid_body_state",
-           "rigid_body_step", "rk4_step", "rotational_energy", "rotor_lag_step", "rotor_target_speed",
-           "wrap_angle_scalar"]
+           "ScalarRigidBodyStepper", "angular_momentum_ned", "from_paper_order", "paper_rhs", "paper_step",
+           "rigid_body_rhs", "rigid_body_state", "rigid_body_step", "rk4_step", "rotational_energy"]
 
 
 @dataclass(frozen=True)
@@ -137,38 +135,9 @@ class RigidBodyParams:
     signed_drag: bool = True
 
 
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b of (..., 4) scalar-first quaternions."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
-
-
-#: Euler ZYX [φ, θ, ψ] (rad, (...,3)) → unit quaternion [w, x, y, z] (body FRD w.r.t. NED).
-quat_from_euler = euler_to_quat
-#: Unit quaternion [w, x, y, z] (...,4) → Euler ZYX [φ, θ, ψ] rad (θ clamped to [−π/2, π/2]).
-euler_from_quat = quat_to_euler
-
-
-def quat_to_dcm(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix R (...,3,3) taking body FRD vectors to NED for unit quaternion q."""
-    q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
-
-
 def rigid_body_state(angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
     """State (...,7) from Euler ZYX angles (rad) and body rates (rad/s)."""
-    return np.concatenate([quat_from_euler(angles), np.asarray(rates, dtype=float)], axis=-1)
+    return np.concatenate([euler_to_quat(angles), np.asarray(rates, dtype=float)], axis=-1)
 
 
 def rigid_body_rhs(
@@ -221,41 +190,6 @@ def angular_momentum_ned(x: np.ndarray, inertia: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------
-# Rotors: command → speed (first-order lag, bounded), eq. (4) forward elsewhere
-# ---------------------------------------------------------------------------
-
-
-def rotor_target_speed(command: np.ndarray, speed_min: float, speed_max: float,
-                       armed: bool | np.ndarray = True) -> np.ndarray:
-    """Commanded rotor speeds (rad/s) from normalised commands Ω_i/Ω_max ∈ [0, 1].
-
-    Non-finite commands count as 0, commands are clamped to [0, 1], the speed to
-    [Ω_min, Ω_max] when armed; disarmed rotors are commanded to 0 (stopped).
-    """
-    c = np.asarray(command, dtype=float)
-    c = np.clip(np.where(np.isnan(c), 0.0, c), 0.0, 1.0)
-    w = np.clip(c * speed_max, speed_min, speed_max)
-    return np.where(np.asarray(armed, dtype=bool)[..., None], w, 0.0)
-
-
-def rotor_lag_step(speed: np.ndarray, target: np.ndarray, time_constant: float,
-                   dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact step of the first-order lag τ Ω̇ = Ω_target − Ω over dt (s), target held.
-
-    Returns (speed at the end of the step, mean speed over the step), rad/s. The
-    mean is what the plant applies over the step (torques from eq. (4) forward);
-    time_constant 0 means ideal rotors (both equal the target).
-    """
-    target = np.asarray(target, dtype=float)
-    if time_constant <= 0.0:
-        return target.copy(), target.copy()
-    e = math.exp(-dt / time_constant)
-    frac = time_constant / dt * (1.0 - e)
-    diff = np.asarray(speed, dtype=float) - target
-    return target + diff * e, target + diff * frac
-
-
-# ---------------------------------------------------------------------------
 # Scalar single-vehicle steppers (the SITL server's hot path)
 # ---------------------------------------------------------------------------
 #
@@ -273,21 +207,17 @@ class ScalarPaperStepper:
         j = np.broadcast_to(np.asarray(params.inertia, dtype=float), (3,))
         k = np.broadcast_to(np.asarray(params.drag, dtype=float), (3,))
         self.jx, self.jy, self.jz = (float(v) for v in j)
-        self.k4, self.k5, self.k6 = (float(v) for v in k)
+        self.inertia = (self.jx, self.jy, self.jz)
+        self.drag = tuple(float(v) for v in k)
         self.jr = float(params.rotor_inertia)
         self.omega_r = float(params.residual_rotor_speed)
         self.signed = bool(params.signed_drag)
 
     def _acc(self, p: float, q: float, r: float, a0: float, a1: float, a2: float,
              jro: float) -> tuple[float, float, float]:
-        if self.signed:
-            d0, d1, d2 = self.k4 * p * abs(p), self.k5 * q * abs(q), self.k6 * r * abs(r)
-        else:
-            d0, d1, d2 = self.k4 * p * p, self.k5 * q * q, self.k6 * r * r
-        jx, jy, jz = self.jx, self.jy, self.jz
-        return (a0 + (q * r * (jy - jz) - d0 - jro * q) / jx,
-                a1 + (p * r * (jz - jx) - d1 + jro * p) / jy,
-                a2 + (p * q * (jx - jy) - d2) / jz)
+        """ω̇ = u/J + f_ξ(ω) (eq. 8), u/J = (a0, a1, a2) precomputed."""
+        f0, f1, f2 = lumped_dynamics_scalar(p, q, r, self.inertia, self.drag, jro, self.signed)
+        return (a0 + f0, a1 + f1, a2 + f2)
 
     def step(self, x: list[float], torque: tuple[float, float, float], dt: float, substeps: int = 1,
              residual_rotor_speed: float | None = None,
@@ -362,29 +292,3 @@ class ScalarRigidBodyStepper(ScalarPaperStepper):
             n = math.sqrt(w * w + x1 * x1 + y * y + z * z)
             w, x1, y, z = w / n, x1 / n, y / n, z / n
         return [w, x1, y, z, p, q, r]
-
-
-def euler_from_quat_scalar(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """`euler_from_quat` on floats: (φ, θ, ψ) rad."""
-    s = 2.0 * (w * y - z * x)
-    s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
-    return (math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)), math.asin(s),
-            math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-
-
-def quat_from_euler_scalar(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """`quat_from_euler` on floats: (w, x, y, z)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def wrap_angle_scalar(a: float) -> float:
-    """`attctl.model.wrap_angle` on a float: (−π, π]."""
-    y = math.fmod(a + math.pi, 2.0 * math.pi)
-    if y < 0.0:
-        y += 2.0 * math.pi
-    y -= math.pi
-    return math.pi if y == -math.pi else y

@@ -33,7 +33,7 @@ Protocol (DESIGN.md, "Links and messages"):
 Plant per step (see sitl/plant.py): normalised commands → rotor target speeds,
 bounded to [Ω_min, Ω_max] (airframe) → first-order lag (`rotor.time_constant`,
 exact exponential; the step's mean speed is applied) → torques [u2, u3, u4] by
-eq. (4) forward (`attctl.mixer`, per-rotor efficiency from `faults.rotor`) →
+eq. (4) forward (`attctl.core.allocation`, per-rotor efficiency from `faults.rotor`) →
 RK4 of the `paper` or `rigid_body` model with the torque, the external
 disturbance and Ω_r (constant or Ω1−Ω2+Ω3−Ω4) held over the step.
 
@@ -65,6 +65,7 @@ CSV has this header line; NPZ holds one array per column name.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import select
 import signal
@@ -81,19 +82,19 @@ from typing import Any, TextIO
 import numpy as np
 
 from attctl.config import ConfigError
+from attctl.core.allocation import wrench_scalar
+from attctl.core.angles import euler_to_quat_scalar, quat_to_euler_scalar, wrap_angle_scalar
+from attctl.core.model import residual_from_rotors_scalar
+from attctl.core.rotors import ScalarRotorLag, rotor_target_speed_scalar
 from attctl.mavlink_io import MAV, Endpoint, FastDecoder, FastEncoder, LinkError, MavCodec, UdpLink
-from attctl.mixer import Mixer
 from sitl.config import SitlConfig, load_sitl_config
 from sitl.plant import (
     PaperPlantParams,
     RigidBodyParams,
     ScalarPaperStepper,
     ScalarRigidBodyStepper,
-    euler_from_quat_scalar,
     paper_step,
-    quat_from_euler_scalar,
     rigid_body_step,
-    wrap_angle_scalar,
 )
 
 TRUTH_COLUMNS = ("step", "t", "phi", "theta", "psi", "p", "q", "r", "qw", "qx", "qy", "qz",
@@ -195,19 +196,14 @@ class Vehicle:
         else:
             self.params = RigidBodyParams(inertia, drag, af.rotor_inertia, af.residual_rotor_speed, signed)
             self.stepper = ScalarRigidBodyStepper(self.params)
-            self.x = [*quat_from_euler_scalar(*ini.attitude), *(float(v) for v in ini.rates)]
+            self.x = [*euler_to_quat_scalar(*ini.attitude), *(float(v) for v in ini.rates)]
         self.residual_from_rotors = cfg.plant.residual == "rotors"
         self.omega_r_const = float(af.residual_rotor_speed)
         # Rotors and eq. (4) forward.
-        self.mixer = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, af.rotor_speed_min,
-                           af.rotor_speed_max)
-        self._m = [[float(v) for v in row] for row in self.mixer.M]
         self.c = float(af.thrust_coeff)
+        self.arm_length, self.yaw_ratio = float(af.arm_length), float(af.yaw_ratio)
         self.w_min, self.w_max = float(af.rotor_speed_min), float(af.rotor_speed_max)
-        tau = cfg.rotor.time_constant
-        self._lag = tau > 0.0
-        self._e = math.exp(-self.dt / tau) if self._lag else 0.0
-        self._frac = tau / self.dt * (1.0 - self._e) if self._lag else 0.0
+        self.lag = ScalarRotorLag(cfg.rotor.time_constant, self.dt)
         self.speed = [float(ini.rotor_speed)] * 4
         self.target = [0.0] * 4
         self.command = (0.0, 0.0, 0.0, 0.0)
@@ -237,11 +233,7 @@ class Vehicle:
         """Normalised commands Ω_i/Ω_max, already finite and within [0, 1]."""
         self.command = c
         self.armed = armed
-        if armed:
-            lo, hi = self.w_min, self.w_max
-            self.target = [min(max(v * hi, lo), hi) for v in c]
-        else:
-            self.target = [0.0, 0.0, 0.0, 0.0]
+        self.target = rotor_target_speed_scalar(c, self.w_min, self.w_max, armed)
 
     @property
     def t(self) -> float:
@@ -280,29 +272,18 @@ class Vehicle:
             if self._rotor_eff == 0.0:
                 target = list(target)
                 target[rf] = 0.0
-        if self._lag:
-            e, fr = self._e, self._frac
-            s0, s1, s2, s3 = self.speed
-            g0, g1, g2, g3 = target
-            mean = [g0 + (s0 - g0) * fr, g1 + (s1 - g1) * fr, g2 + (s2 - g2) * fr, g3 + (s3 - g3) * fr]
-            self.speed = [g0 + (s0 - g0) * e, g1 + (s1 - g1) * e, g2 + (s2 - g2) * e, g3 + (s3 - g3) * e]
-        else:
-            mean = list(target)
-            self.speed = mean
+        self.speed, mean = self.lag.step(self.speed, target)
         c = self.c
         e0, e1, e2, e3 = self.eff
         w0, w1, w2, w3 = mean
         t0, t1, t2, t3 = c * e0 * w0 * w0, c * e1 * w1 * w1, c * e2 * w2 * w2, c * e3 * w3 * w3
-        _, m1, m2, m3 = self._m
-        torque = (m1[0] * t0 + m1[1] * t1 + m1[2] * t2 + m1[3] * t3,
-                  m2[0] * t0 + m2[1] * t1 + m2[2] * t2 + m2[3] * t3,
-                  m3[0] * t0 + m3[1] * t1 + m3[2] * t2 + m3[3] * t3)
-        omega_r = (w0 - w1 + w2 - w3) if self.residual_from_rotors else self.omega_r_const
+        u1, torque = wrench_scalar(t0, t1, t2, t3, self.arm_length, self.yaw_ratio)
+        omega_r = residual_from_rotors_scalar(w0, w1, w2, w3) if self.residual_from_rotors else self.omega_r_const
         dist = self.disturbance(t) if self._dist_kind != "none" else _ZERO3
         row = None
         if record:
             row = (self.k, t, *self._true_euler(), *self._true_rates(), *self._true_quat(),
-                   t0 + t1 + t2 + t3, *torque, *dist, *mean, *self.command, 1.0 if self.armed else 0.0)
+                   u1, *torque, *dist, *mean, *self.command, 1.0 if self.armed else 0.0)
         x_old = self.x
         if self.numpy_backend:
             fn = paper_step if self.model == "paper" else rigid_body_step
@@ -344,7 +325,7 @@ class Vehicle:
         x = self.x
         if self.model == "paper":
             return (x[0], x[1], x[2])
-        return euler_from_quat_scalar(x[0], x[1], x[2], x[3])
+        return quat_to_euler_scalar(x[0], x[1], x[2], x[3])
 
     def _true_rates(self) -> tuple[float, float, float]:
         x = self.x
@@ -353,7 +334,7 @@ class Vehicle:
     def _true_quat(self) -> tuple[float, float, float, float]:
         x = self.x
         if self.model == "paper":
-            return quat_from_euler_scalar(x[0], x[1], x[2])
+            return euler_to_quat_scalar(x[0], x[1], x[2])
         w, qx, qy, qz = x[0], x[1], x[2], x[3]
         if w < 0.0:
             return (-w, -qx, -qy, -qz)
@@ -367,7 +348,7 @@ class Vehicle:
             ang = (x[0], x[1], x[2])
             quat = None
         else:
-            ang = euler_from_quat_scalar(x[0], x[1], x[2], x[3])
+            ang = quat_to_euler_scalar(x[0], x[1], x[2], x[3])
             quat = self._true_quat()
         rates = (x[-3], x[-2], x[-1])
         if self._delay is not None:
@@ -390,7 +371,7 @@ class Vehicle:
         if not (-pi < yaw <= pi):
             yaw = wrap_angle_scalar(yaw)
         if quat is None:
-            quat = quat_from_euler_scalar(roll, pitch, yaw)
+            quat = euler_to_quat_scalar(roll, pitch, yaw)
         return (roll, pitch, yaw, rates[0], rates[1], rates[2], quat[0], quat[1], quat[2], quat[3])
 
     def observe(self) -> tuple:
@@ -581,6 +562,9 @@ class SitlServer:
         cfg = self.cfg.sim
         self.log.write(f"sitl: listening on udp {cfg.host}:{self.port} ({cfg.mode}, dt {cfg.dt:g} s, "
                        f"speed {cfg.speed}, model {self.cfg.plant.model})\n")
+        # The machine-readable line whoever started us waits for (ports bound, about to serve).
+        self.log.write("sitl: ready " + json.dumps({"host": cfg.host, "port": self.port, "sysid": cfg.sysid,
+                                                    "mode": cfg.mode}) + "\n")
         self.log.flush()
         now = time.monotonic()
         self._next_hb = now

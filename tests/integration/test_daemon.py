@@ -33,7 +33,7 @@ from daemon_harness import (  # noqa: E402
 )
 
 from attctl.config import AttctlConfig  # noqa: E402
-from attctl.metrics import metrics_from_arrays  # noqa: E402
+from attctl.core.metrics import metrics_from_arrays  # noqa: E402
 from sitl.experiments import simulate_paper  # noqa: E402
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.core.metrics import CHANNELS, METRIC_NAMES
 from attctl.demo import free_udp_port, healthcheck
-from attctl.metrics import CHANNELS, METRIC_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
 PLOTS = ("attitude.png", "errors.png", "torques.png", "rotors.png")

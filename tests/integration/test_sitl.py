@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 
 from attctl.config import build, read_yaml, to_dict
+from attctl.core.allocation import Mixer
+from attctl.core.angles import wrap_angle
 from attctl.mavlink_io import MAV, MavCodec
-from attctl.mixer import Mixer
-from attctl.model import wrap_angle
 from sitl.config import ConfigError, SitlConfig, load_sitl_config
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
 from sitl.server import SimClient, SimState

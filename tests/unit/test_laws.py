@@ -12,9 +12,18 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from attctl.laws import LAW_NAMES, LawParams, Reference, law_torque, make_law, parse_exponent, shaping
-from attctl.model import Airframe, lumped_dynamics
-from attctl.reference import paper_trajectory
+from attctl.core.laws import (
+    LAW_NAMES,
+    AttitudeState,
+    LawParams,
+    Reference,
+    law_torque,
+    make_law,
+    parse_exponent,
+    shaping,
+)
+from attctl.core.model import Airframe, lumped_dynamics
+from attctl.core.reference import paper_trajectory
 
 # Section IV values, spelled out (not read from attctl).
 JXX, JYY, JZZ = 3.83e-3, 3.67e-3, 7.32e-3  # kg·m²
@@ -160,7 +169,7 @@ def test_registry_and_step() -> None:
     for name in LAW_NAMES:
         law = make_law(name, LawParams(), af)
         law.reset()
-        out = law.step(1.25, np.array(s[0]), np.array(s[1]), Reference(*(np.array(v) for v in s[2:])))
+        out = law.step(1.25, AttitudeState(np.array(s[0]), np.array(s[1])), Reference(*(np.array(v) for v in s[2:])))
         np.testing.assert_allclose(out.torque, hand_torque(name, *s), rtol=1e-12)
         np.testing.assert_allclose(out.z1, np.array(s[0]) - np.array(s[2]), rtol=1e-12)
     with pytest.raises(KeyError, match="pid"):

@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from attctl.laws import LAW_NAMES, LawParams, shaping
-from attctl.lyapunov import (
+from attctl.core.laws import LAW_NAMES, LawParams, shaping
+from attctl.core.lyapunov import (
     V_dot_bound,
     bound_M,
     k_bar,
@@ -22,8 +22,8 @@ from attctl.lyapunov import (
     region_V,
     settle_bound,
 )
-from attctl.model import Airframe
-from attctl.reference import paper_trajectory
+from attctl.core.model import Airframe
+from attctl.core.reference import paper_trajectory
 from sitl.experiments import OfflineRun, plant_params, simulate_paper
 from sitl.plant import PAPER_X0, paper_rhs
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from attctl.mixer import Mixer, effectiveness
+from attctl.core.allocation import Mixer, effectiveness
 
 ARM, C, B = 0.232, 3.13e-5, 7.5e-7 / 3.13e-5  # m, N·s², m
 W_MAX = 400.0  # rad/s

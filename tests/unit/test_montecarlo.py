@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from attctl.config import ConfigError, build, load_config
-from attctl.metrics import MetricsAccumulator
-from attctl.mixer import Mixer
-from attctl.model import Airframe
+from attctl.core.allocation import Mixer
+from attctl.core.metrics import MetricsAccumulator
+from attctl.core.model import Airframe
 from sitl import montecarlo as mc
 from sitl.experiments import simulate_paper
 from sitl.mc_config import DRAW_SPECS, MonteCarloConfig
@@ -173,14 +173,14 @@ def test_mixer_accepts_per_run_limits():
         Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, np.array([0.0, 10.0]), np.array([400.0, 5.0]))
 
 
-def test_subset_mixer_equals_a_fresh_mixer():
+def test_mixer_subset_equals_a_fresh_mixer():
     af = Airframe()
     rng = np.random.default_rng(1)
     w_min, w_max = rng.uniform(0.0, 50.0, 20), rng.uniform(300.0, 500.0, 20)
     full = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, w_min, w_max)
     rows = np.array([3, 4, 11, 17])
     torque = rng.normal(size=(4, 3)) * 0.5
-    a = mc.subset_mixer(full, rows).allocate(af.hover_thrust, torque)
+    a = full.subset(rows).allocate(af.hover_thrust, torque)
     b = Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, w_min[rows], w_max[rows]).allocate(af.hover_thrust,
                                                                                                  torque)
     for f in ("rotor_speed", "torque", "thrust", "saturated"):

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from attctl.laws import LawParams
-from attctl.metrics import MetricsAccumulator, metrics_from_arrays
-from attctl.model import Airframe
+from attctl.core.laws import LawParams
+from attctl.core.metrics import MetricsAccumulator, metrics_from_arrays
+from attctl.core.model import Airframe
 from sitl.experiments import simulate_paper
 
 ROOT = Path(__file__).resolve().parents[2]

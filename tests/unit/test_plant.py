@@ -1,4 +1,5 @@
-"""sitl/plant.py: paper and rigid-body models, RK4, rotors, scalar steppers (pure numpy, no I/O)."""
+"""sitl/plant.py (paper and rigid-body models, RK4, scalar steppers) and attctl.core's rotors and attitude
+conversions it is built on (pure, no I/O)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from attctl.mixer import Mixer
-from attctl.model import wrap_angle
+from attctl.core.allocation import Mixer
+from attctl.core.angles import euler_to_quat as quat_from_euler
+from attctl.core.angles import euler_to_quat_scalar as quat_from_euler_scalar
+from attctl.core.angles import quat_to_dcm, wrap_angle, wrap_angle_scalar
+from attctl.core.angles import quat_to_euler as euler_from_quat
+from attctl.core.angles import quat_to_euler_scalar as euler_from_quat_scalar
+from attctl.core.rotors import RotorLag, ScalarRotorLag, rotor_target_speed, rotor_target_speed_scalar
 from sitl.plant import (
     PAPER_X0,
     PaperPlantParams,
@@ -16,19 +22,20 @@ from sitl.plant import (
     ScalarPaperStepper,
     ScalarRigidBodyStepper,
     angular_momentum_ned,
-    euler_from_quat,
-    euler_from_quat_scalar,
     paper_step,
-    quat_from_euler,
-    quat_from_euler_scalar,
-    quat_to_dcm,
     rigid_body_state,
     rigid_body_step,
     rotational_energy,
-    rotor_lag_step,
-    rotor_target_speed,
-    wrap_angle_scalar,
 )
+
+
+def rotor_lag_step(speed, target, tau, dt):
+    """One lag step with the array form; the scalar form must give the same numbers."""
+    want = RotorLag(tau, dt).step(speed, target)
+    got = ScalarRotorLag(tau, dt).step(list(speed), list(target))
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-15)
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-15)
+    return want
 
 J = np.array([3.83e-3, 3.67e-3, 7.32e-3])
 K = np.array([5.567e-4, 5.567e-4, 6.354e-4])
@@ -158,6 +165,8 @@ def test_rotor_target_speed_bounds_and_disarm() -> None:
     c = np.array([np.nan, -0.5, 0.5, 2.0])
     np.testing.assert_array_equal(rotor_target_speed(c, 50.0, 400.0), [50.0, 50.0, 200.0, 400.0])
     np.testing.assert_array_equal(rotor_target_speed(c, 50.0, 400.0, armed=False), [0.0] * 4)
+    assert rotor_target_speed_scalar(tuple(c), 50.0, 400.0) == [50.0, 50.0, 200.0, 400.0]
+    assert rotor_target_speed_scalar(tuple(c), 50.0, 400.0, armed=False) == [0.0] * 4
     batch = rotor_target_speed(np.full((2, 4), 0.25), 0.0, 400.0, armed=np.array([True, False]))
     np.testing.assert_array_equal(batch, [[100.0] * 4, [0.0] * 4])
 

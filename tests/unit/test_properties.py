@@ -9,8 +9,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from attctl.laws import LAW_NAMES, LawParams, law_torque
-from attctl.mixer import Mixer
+from attctl.core.allocation import Mixer
+from attctl.core.laws import LAW_NAMES, LawParams, law_torque
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from attctl.model import wrap_angle
-from attctl.reference import FilterParams, SetpointFilter, level_reference, paper_reference, paper_trajectory
+from attctl.core.angles import wrap_angle
+from attctl.core.reference import FilterParams, SetpointFilter, level_reference, paper_reference, paper_trajectory
 
 
 def test_paper_trajectory_by_hand() -> None:
@@ -44,7 +44,7 @@ def test_paper_trajectory_shapes_and_range() -> None:
     # φ_d reaches about −3 rad, close to ±π (NOTES.md): the reason errors are wrapped.
     assert out[0][:, 0].min() == pytest.approx(-3.0, abs=1e-3)
     ref = paper_reference(1.0)
-    np.testing.assert_array_equal(ref.angle, paper_trajectory(1.0)[0])
+    np.testing.assert_array_equal(ref.angle, wrap_angle(paper_trajectory(1.0)[0]))
     np.testing.assert_array_equal(ref.accel, paper_trajectory(1.0)[2])
     lv = level_reference(0.5)
     np.testing.assert_array_equal(lv.angle, [0.0, 0.0, 0.5])

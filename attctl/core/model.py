@@ -1,8 +1,9 @@
 """Airframe parameters and the paper's lumped attitude dynamics f_ξ (eqs. 1–3, 8).
 
-Pure numpy, no I/O. Every function accepts arrays whose last axis is the
-channel axis (roll, pitch, yaw) so that the same code serves one vehicle or a
-batch of vehicles (Monte Carlo); parameters broadcast against the state.
+Pure, no I/O. The array form accepts arrays whose last axis is the channel axis
+(roll, pitch, yaw) so that one code serves one vehicle or a batch (Monte Carlo);
+parameters broadcast against the state. The scalar form is the same arithmetic on
+floats (daemon tick, SITL step).
 
 Frames: body FRD; angles are Euler ZYX (roll φ, pitch θ, yaw ψ) of body w.r.t.
 NED. In the paper model the body rates are taken equal to the Euler rates
@@ -60,6 +61,11 @@ class Airframe:
         """Collective thrust u1 = m·g that holds altitude at level attitude, N."""
         return self.mass * GRAVITY
 
+    @property
+    def max_thrust(self) -> float:
+        """Collective thrust with every rotor at Ω_max, N (eq. 4, first row)."""
+        return 4.0 * self.thrust_coeff * self.rotor_speed_max**2
+
 
 def lumped_dynamics(
     rates: np.ndarray,
@@ -85,6 +91,7 @@ def lumped_dynamics(
             printed k·ω². Off by default: the paper model keeps the printed form.
     """
     rates = np.asarray(rates, dtype=float)
+    inertia = np.asarray(inertia, dtype=float)
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
     jx, jy, jz = inertia[..., 0], inertia[..., 1], inertia[..., 2]
     if signed_drag:
@@ -99,65 +106,28 @@ def lumped_dynamics(
     return out
 
 
+def lumped_dynamics_scalar(p: float, q: float, r: float, inertia: tuple[float, float, float],
+                           drag: tuple[float, float, float], jr_or: float,
+                           signed_drag: bool = False) -> tuple[float, float, float]:
+    """`lumped_dynamics` for one vehicle on floats: body rates p, q, r (rad/s), inertia (kg·m²),
+    drag (N·m·s²), jr_or = Jr·Ω_r (kg·m²/s) → (f_φ, f_θ, f_ψ) rad/s²."""
+    jx, jy, jz = inertia
+    k4, k5, k6 = drag
+    if signed_drag:
+        d0, d1, d2 = k4 * p * abs(p), k5 * q * abs(q), k6 * r * abs(r)
+    else:
+        d0, d1, d2 = k4 * p * p, k5 * q * q, k6 * r * r
+    return ((q * r * (jy - jz) - d0 - jr_or * q) / jx,
+            (p * r * (jz - jx) - d1 + jr_or * p) / jy,
+            (p * q * (jx - jy) - d2) / jz)
+
+
 def residual_from_rotors(rotor_speed: np.ndarray) -> np.ndarray:
-    """Ω_r = Ω1 − Ω2 + Ω3 − Ω4 (rad/s) with the spin directions of eq. (4)."""
+    """Ω_r = Ω1 − Ω2 + Ω3 − Ω4 (rad/s) with the spin directions of eq. (4); (..., 4) → (...)."""
     w = np.asarray(rotor_speed, dtype=float)
     return w[..., 0] - w[..., 1] + w[..., 2] - w[..., 3]
 
 
-def wrap_angle(x: np.ndarray | float) -> np.ndarray:
-    """Wrap angles (rad) to (−π, π]."""
-    y = np.mod(np.asarray(x, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(y == -np.pi, np.pi, y)
-
-
-def quat_to_euler(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] (body FRD w.r.t. NED) → Euler ZYX [φ, θ, ψ] in rad.
-
-    θ is clamped to [−π/2, π/2]; broadcasts over leading axes.
-    """
-    q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
-
-
-def euler_to_quat(euler: np.ndarray) -> np.ndarray:
-    """Euler ZYX [φ, θ, ψ] (rad) → unit quaternion [w, x, y, z] (body FRD w.r.t. NED)."""
-    e = np.asarray(euler, dtype=float)
-    cr, sr = np.cos(e[..., 0] / 2), np.sin(e[..., 0] / 2)
-    cp, sp = np.cos(e[..., 1] / 2), np.sin(e[..., 1] / 2)
-    cy, sy = np.cos(e[..., 2] / 2), np.sin(e[..., 2] / 2)
-    return np.stack([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ], axis=-1)
-
-
-def euler_rate_matrix(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """W(φ, θ) with η̇ = W ω (Euler ZYX rates from body rates) and its inverse, for one attitude (rad).
-
-    W = [[1, sφ tθ, cφ tθ], [0, cφ, −sφ], [0, sφ/cθ, cφ/cθ]],  W⁻¹ = [[1, 0, −sθ], [0, cφ, sφ cθ], [0, −sφ, cφ cθ]].
-    Singular at θ = ±π/2; callers keep away from it.
-    """
-    sp, cp = np.sin(angles[0]), np.cos(angles[0])
-    st, ct = np.sin(angles[1]), np.cos(angles[1])
-    tt = st / ct
-    W = np.array([[1.0, sp * tt, cp * tt], [0.0, cp, -sp], [0.0, sp / ct, cp / ct]])
-    W_inv = np.array([[1.0, 0.0, -st], [0.0, cp, sp * ct], [0.0, -sp, cp * ct]])
-    return W, W_inv
-
-
-def euler_rate_matrix_dot(angles: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
-    """Ẇ = ∂W/∂φ φ̇ + ∂W/∂θ θ̇ (1/s), so that η̈ = Ẇ ω + W ω̇."""
-    sp, cp = np.sin(angles[0]), np.cos(angles[0])
-    st, ct = np.sin(angles[1]), np.cos(angles[1])
-    tt, c2 = st / ct, ct * ct
-    dphi, dth = euler_rates[0], euler_rates[1]
-    dW_dphi = np.array([[0.0, cp * tt, -sp * tt], [0.0, -sp, -cp], [0.0, cp / ct, -sp / ct]])
-    dW_dth = np.array([[0.0, sp / c2, cp / c2], [0.0, 0.0, 0.0], [0.0, sp * st / c2, cp * st / c2]])
-    return dW_dphi * dphi + dW_dth * dth
+def residual_from_rotors_scalar(w1: float, w2: float, w3: float, w4: float) -> float:
+    """`residual_from_rotors` on floats, rad/s."""
+    return w1 - w2 + w3 - w4

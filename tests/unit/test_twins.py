@@ -1,4 +1,4 @@
-"""attctl.fastpath (scalar per-tick path) against the vectorised core it mirrors.
+"""The scalar forms of attctl.core (the daemon's per-tick path) against the array forms they mirror.
 
 Every figure of the scalar path must equal the numpy implementation to rounding: the laws
 (incl. z1 exactly 0, ±1e-12 and subnormal, SFTBSC's floor, NFTBSC's φ′(0) = 0, a tiny
@@ -17,16 +17,37 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from attctl.fastpath import ScalarFilter, ScalarLaw, ScalarMixer, paper_reference, wrap
-from attctl.laws import LAW_NAMES, SFTBSC_Z_FLOOR, LawParams, law_torque, shaping
-from attctl.mixer import Mixer
-from attctl.model import Airframe, lumped_dynamics, wrap_angle
-from attctl.reference import FilterParams, SetpointFilter, paper_trajectory
+from attctl.core.allocation import Mixer, ScalarMixer
+from attctl.core.angles import wrap_angle
+from attctl.core.angles import wrap_angle_scalar as wrap
+from attctl.core.laws import (
+    LAW_NAMES,
+    SFTBSC_Z_FLOOR,
+    AttitudeState,
+    LawParams,
+    Reference,
+    ScalarBacksteppingLaw,
+    law_torque,
+    shaping,
+)
+from attctl.core.model import Airframe, lumped_dynamics
+from attctl.core.reference import FilterParams, ScalarFilter, SetpointFilter, paper_trajectory
+from attctl.core.reference import paper_reference_scalar as paper_reference
 from sitl.experiments import plant_params, simulate_paper
 from sitl.plant import PAPER_X0, paper_step
 
 AF = Airframe()
 RTOL = 1e-12
+
+
+class ScalarLaw:
+    """The scalar law called with the five vectors of the old fast-path signature."""
+
+    def __init__(self, law: str, params: LawParams, af: Airframe) -> None:
+        self.law = ScalarBacksteppingLaw(law, params, af)
+
+    def step(self, ang, rates, ra, rr, racc):
+        return self.law.step(0.0, AttitudeState(ang, rates), Reference(ra, rr, racc))
 
 PARAM_SETS = [
     LawParams(),

@@ -169,7 +169,7 @@ class Mixer:
         thrust = np.clip(np.where(np.isfinite(thrust), thrust, 0.0), 0.0, DEMAND_LIMIT)
         torque = np.clip(np.where(np.isfinite(torque), torque, 0.0), -DEMAND_LIMIT, DEMAND_LIMIT)
         span = self.t_max - self.t_min
-        eps = 1e-12 * np.maximum(1.0, span)
+        eps = 1e-12 * span  # relative to the thrust range (tiny airframes have tiny thrusts)
         # Per-rotor forms of the bounds: scalars, or (..., 1) for per-vehicle limits.
         span_r = np.asarray(span)[..., None]
         t_min_r = np.asarray(self.t_min)[..., None]
@@ -229,7 +229,7 @@ class ScalarMixer:
         self.t_min = self.c * rotor_speed_min**2
         self.t_max = self.c * rotor_speed_max**2
         self._span = self.t_max - self.t_min
-        self._eps = 1e-12 * max(1.0, self._span)
+        self._eps = 1e-12 * self._span
         self._rp = tuple((float(m_inv[i, 1]), float(m_inv[i, 2])) for i in range(4))
         self._y = tuple(float(m_inv[i, 3]) for i in range(4))
 

@@ -9,15 +9,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
 
 #: Subcommands whose module parses its own arguments: name → (module, help).
 DELEGATED = {
-    "run": ("attctl.service", "the controller daemon (MAVLink service, fixed-rate loop)"),
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
     "telemetry": ("attctl.telemetry", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
@@ -62,9 +62,76 @@ def cmd_paper(argv: Sequence[str]) -> int:
     return 0
 
 
+def instance_sets(n: int) -> list[str]:
+    """The --set overrides that make this daemon vehicle instance n of several (PX4's port layout)."""
+    if n == 0:
+        return []
+    return [f"links.sysid={n + 1}", f"links.sim=udpout:127.0.0.1:{4560 + n}", f"links.gcs_local_port={18570 + n}",
+            f"links.offboard=udpout:127.0.0.1:{14540 + n}", f"links.offboard_local_port={14580 + n}"]
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="attctl run", description="The attctl controller daemon.")
+    p.add_argument("-c", "--config", help="controller config YAML (default: embedded defaults)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. --set controller.k1=3")
+    p.add_argument("--instance", type=int, default=0, metavar="N",
+                   help="vehicle instance N (as PX4's -i): sysid N+1, sim port 4560+N, offboard ports "
+                        "14540+N / 14580+N, GCS local port 18570+N; --set still overrides")
+    p.add_argument("--tlog", help="record all MAVLink traffic to this .tlog file")
+    p.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
+    p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
+    return p
+
+
+def cmd_run(argv: Sequence[str]) -> int:
+    """`attctl run`: 0 on a clean stop, 2 for a config error or a port in use, 1 for a runtime failure."""
+    from attctl import mavlink_io as mio
+    from attctl.service import Daemon
+
+    args = _run_parser().parse_args(argv)
+    if not (0 <= args.instance <= 254):
+        raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
+    cfg = load_config(AttctlConfig, args.config, instance_sets(args.instance) + list(args.set))
+    if args.print_config:
+        import yaml
+
+        print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True))
+        return 0
+    for fname in (args.tlog, cfg.record.tlog, cfg.record.state_file):
+        if fname and not Path(fname).resolve().parent.is_dir():
+            raise ConfigError(f"output directory of {fname} does not exist")
+    daemon = Daemon(cfg, tlog=args.tlog, max_wall=args.duration)
+    stops = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stops.append(signum)
+        if len(stops) == 1:
+            daemon.stop()
+            return
+        # a second Ctrl-C / SIGTERM: rotors to zero (best effort) and out at once
+        try:
+            if daemon.sim.link is not None:
+                daemon.sim.send_controls(daemon.clock(), 0, (0.0, 0.0, 0.0, 0.0), False)
+        finally:
+            os._exit(130)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        daemon.open()
+    except mio.LinkError as exc:
+        daemon.shutdown()
+        print(f"attctl run: {exc}", file=sys.stderr)
+        return 2
+    return daemon.run()
+
+
+
 def _top_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="attctl", description="MAVLink attitude-controller service (NFTBSC).")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.add_parser("run", help="the controller daemon (MAVLink service, fixed-rate loop)")
     sub.add_parser("paper", help="offline reproduction of the paper's figures 2-6 and metrics.json")
     for name, (_, help_) in DELEGATED.items():
         sub.add_parser(name, help=help_)
@@ -80,6 +147,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if cmd == "paper":
             return cmd_paper(rest)
+        if cmd == "run":
+            return cmd_run(rest)
         if cmd in DELEGATED:
             module = importlib.import_module(DELEGATED[cmd][0])
             return int(module.main(rest) or 0)

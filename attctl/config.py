@@ -356,17 +356,33 @@ class LinksConfig:
     offboard_local_port: int = field_(14580, lo=0, hi=65535, doc="our UDP port for the offboard link")
 
 
-@dataclass(frozen=True)
-class StreamsConfig:
-    """GCS stream rates in Hz (0 = off); MAV_CMD_SET_MESSAGE_INTERVAL changes them live."""
+class StreamSpec(typing.NamedTuple):
+    """One GCS telemetry stream: config key, MAVLink message, default and highest rate (Hz), the
+    parameter that sets its rate. The one list of streams: `StreamsConfig`, the ATC_SR_* parameters
+    (attctl.params) and the stream builders (attctl.gcs.streams) all derive from it."""
 
-    heartbeat: float = field_(1.0, lo=0.0, hi=50.0)
-    sys_status: float = field_(1.0, lo=0.0, hi=50.0)
-    attitude: float = field_(50.0, lo=0.0, hi=1000.0)
-    attitude_target: float = field_(50.0, lo=0.0, hi=1000.0)
-    servo_output_raw: float = field_(10.0, lo=0.0, hi=1000.0)
-    actuator_output_status: float = field_(10.0, lo=0.0, hi=1000.0)
-    debug_vect: float = field_(50.0, lo=0.0, hi=1000.0)
+    name: str
+    message: str
+    default_hz: float
+    max_hz: float
+    param: str
+
+
+STREAMS: tuple[StreamSpec, ...] = (
+    StreamSpec("heartbeat", "HEARTBEAT", 1.0, 50.0, "ATC_SR_HBEAT"),
+    StreamSpec("sys_status", "SYS_STATUS", 1.0, 50.0, "ATC_SR_SYS"),
+    StreamSpec("attitude", "ATTITUDE", 50.0, 1000.0, "ATC_SR_ATT"),
+    StreamSpec("attitude_target", "ATTITUDE_TARGET", 50.0, 1000.0, "ATC_SR_ATT_TGT"),
+    StreamSpec("servo_output_raw", "SERVO_OUTPUT_RAW", 10.0, 1000.0, "ATC_SR_SERVO"),
+    StreamSpec("actuator_output_status", "ACTUATOR_OUTPUT_STATUS", 10.0, 1000.0, "ATC_SR_ACT"),
+    StreamSpec("debug_vect", "DEBUG_VECT", 50.0, 1000.0, "ATC_SR_DEBUG"),
+)
+
+#: GCS stream rates in Hz (0 = off), one field per STREAMS entry; MAV_CMD_SET_MESSAGE_INTERVAL and the
+#: ATC_SR_* parameters change them live.
+StreamsConfig = dataclasses.make_dataclass(
+    "StreamsConfig", [(sp.name, float, field_(sp.default_hz, lo=0.0, hi=sp.max_hz, doc=f"{sp.message} rate, Hz"))
+                      for sp in STREAMS], frozen=True, namespace={"__doc__": "GCS stream rates in Hz (0 = off)."})
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,21 @@ class RollingStats:
         return self._n
 
 
+class LoopStats:
+    """What the control loop measures: ticks, overruns, lateness and compute time (µs) of recent ticks."""
+
+    def __init__(self, window: int = 4096) -> None:
+        self.ticks = 0
+        self.overruns = 0
+        self.lateness = RollingStats(window)
+        self.compute = RollingStats(window)
+
+    def doc(self) -> dict:
+        """The `loop` telemetry fields measured here."""
+        return {"ticks": self.ticks, "overruns": self.overruns, "lateness_us": self.lateness.summary(),
+                "compute_us": self.compute.summary()}
+
+
 class FixedRateClock:
     """Absolute-deadline scheduler for a loop at `rate_hz` on `clock` (monotonic s)."""
 

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
-from attctl.config import AttctlConfig
+from attctl.config import STREAMS, AttctlConfig
 from attctl.core.laws import LAW_IDS, LAW_NAMES, LawParams, parse_exponent
 from attctl.core.reference import FilterParams
 
@@ -21,8 +21,7 @@ class ParamError(ValueError):
     """A refused parameter write (the message says why)."""
 
 
-STREAM_NAMES = ("heartbeat", "sys_status", "attitude", "attitude_target", "servo_output_raw",
-                "actuator_output_status", "debug_vect")
+STREAM_NAMES = tuple(sp.name for sp in STREAMS)
 
 
 @dataclass
@@ -87,14 +86,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad"),
     ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s"),
     ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
-    ParamSpec("ATC_SR_HBEAT", "streams.heartbeat", 0.0, 50.0, False, "HEARTBEAT rate, Hz"),
-    ParamSpec("ATC_SR_SYS", "streams.sys_status", 0.0, 50.0, False, "SYS_STATUS rate, Hz"),
-    ParamSpec("ATC_SR_ATT", "streams.attitude", 0.0, 1000.0, False, "ATTITUDE rate, Hz"),
-    ParamSpec("ATC_SR_ATT_TGT", "streams.attitude_target", 0.0, 1000.0, False, "ATTITUDE_TARGET rate, Hz"),
-    ParamSpec("ATC_SR_SERVO", "streams.servo_output_raw", 0.0, 1000.0, False, "SERVO_OUTPUT_RAW rate, Hz"),
-    ParamSpec("ATC_SR_ACT", "streams.actuator_output_status", 0.0, 1000.0, False,
-              "ACTUATOR_OUTPUT_STATUS rate, Hz"),
-    ParamSpec("ATC_SR_DEBUG", "streams.debug_vect", 0.0, 1000.0, False, "DEBUG_VECT TORQUE rate, Hz"),
+    *(ParamSpec(sp.param, f"streams.{sp.name}", 0.0, sp.max_hz, False, f"{sp.message} rate, Hz")
+      for sp in STREAMS),
 )
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 ID_TO_LAW = {v: k for k, v in LAW_IDS.items()}

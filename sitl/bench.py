@@ -202,7 +202,8 @@ def micro_figures(samples: int) -> dict[str, Any]:
 def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
     """Daemon.tick as it stands (HOLD, armed, no telemetry, sim link to a free loopback port), µs per tick."""
     from attctl.config import AttctlConfig, load_config
-    from attctl.service import Daemon, VehicleState
+    from attctl.service import Daemon
+    from attctl.sim_link import VehicleState
 
     port = free_udp_port()
     cfg = load_config(AttctlConfig, None, [
@@ -212,15 +213,16 @@ def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
     with open(os.devnull, "w") as null, contextlib.redirect_stderr(null), contextlib.redirect_stdout(null):
         d = Daemon(cfg)
         try:
+            d.open()
             # as the daemon builds it from a state message: tuples of floats, the µs time stamp
-            d.state = VehicleState(0.0, (0.1, 0.2, 0.3), (0.1, 0.1, 0.1), time.monotonic(), 0)
-            d.armed = True
+            d.flight.state = VehicleState(0.0, (0.1, 0.2, 0.3), (0.1, 0.1, 0.1), time.monotonic(), 0)
+            d.flight.commander.armed = True
 
             def one(k: int) -> None:
-                d.state.t = k * 1e-3
-                d.state.t_us = k * 1000
-                d.state.received = time.monotonic()
-                d.tick(k * 1e-3, k * 1000)
+                now = time.monotonic()
+                st = d.flight.state
+                st.t, st.t_us, st.received = k * 1e-3, k * 1000, now
+                d.flight.tick(now, k * 1e-3, k * 1000)
 
             us = _time_calls(one, ticks)
         finally:

@@ -1,0 +1,141 @@
+"""One control tick's mathematics: reference → law → eq. (4) allocation → normalised rotor commands.
+
+`AttitudeController` is pure (no sockets, no clock, no logging), the attctl counterpart of
+PX4's `AttitudeControl` library: `configure(settings)` pushes changed parameters in once
+(PX4's `parameters_updated()`), `reset(state)` restarts the setpoint filter from the
+measured attitude (arming, mode changes, failsafe recovery — no reference jump), and
+`update(t, dt, state, mode, setpoint, ...)` computes one tick on the scalar forms of
+attctl.core. Vectors are tuples of three floats (roll, pitch, yaw): angles rad, rates
+rad/s, torques [u2, u3, u4] N·m; rotor speeds (Ω1..Ω4) rad/s; controls Ω_i/Ω_max ∈ [0, 1].
+
+References by mode: TRAJECTORY — the paper's section IV references with t = 0 at mode
+entry; HOLD — level attitude at the yaw held at entry, through the setpoint filter;
+OFFBOARD — the setpoint (attitude, or body rates integrated into the target when the
+attitude is ignored) through the setpoint filter, with its rate feed-forward.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import NamedTuple
+
+from attctl.core.allocation import ScalarMixer
+from attctl.core.angles import wrap_angle_scalar
+from attctl.core.laws import AttitudeState, Law, Reference, make_law
+from attctl.core.model import Airframe
+from attctl.core.reference import ScalarFilter, paper_reference_scalar
+from attctl.params import LiveSettings
+from attctl.setpoint import Setpoint
+
+Vec3 = tuple[float, float, float]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_LEVEL = Reference(_ZERO3, _ZERO3, _ZERO3)
+
+
+class TickOutput(NamedTuple):
+    """One tick's result: the reference flown, z1 (rad), z2 (rad/s), the law's torque demand and what the
+    rotors realise (N·m), collective thrust (N), rotor speeds (rad/s), the four normalised commands,
+    and whether the allocation gave anything up."""
+
+    ref: Reference = _LEVEL
+    z1: Vec3 = _ZERO3
+    z2: Vec3 = _ZERO3
+    torque_cmd: Vec3 = _ZERO3
+    torque: Vec3 = _ZERO3
+    thrust: float = 0.0
+    rotor_speed: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    controls: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    saturated: bool = False
+
+
+class AttitudeController:
+    """The per-tick mathematics of the daemon (module docstring). `counters` counts what it refused to emit."""
+
+    def __init__(self, airframe: Airframe, settings: LiveSettings, kinematics: str = "paper",
+                 signed_drag: bool = False, idle_rotor_speed: float = 0.0) -> None:
+        self.airframe = airframe
+        self.kinematics = kinematics
+        self.signed_drag = signed_drag
+        self.mixer = ScalarMixer.from_airframe(airframe)
+        self.thrust_max = airframe.max_thrust
+        self.hover_thrust = airframe.hover_thrust
+        self.w_max = airframe.rotor_speed_max
+        self.idle_rotor_speed = idle_rotor_speed
+        self.counters: Counter[str] = Counter()
+        self.hold_yaw = 0.0
+        self.settings = settings
+        self.law: Law = self._make_law(settings)
+        self.filter = ScalarFilter(settings.filter_params())
+        self._version = settings.version
+
+    def _make_law(self, s: LiveSettings) -> Law:
+        return make_law(s.law, s.law_params(), self.airframe, scalar=True, kinematics=self.kinematics,
+                        signed_drag=self.signed_drag)
+
+    def configure(self, settings: LiveSettings) -> None:
+        """Apply changed parameters (a no-op when `settings.version` is the one applied)."""
+        if settings.version == self._version:
+            return
+        self.settings = settings
+        self.law = self._make_law(settings)
+        self.filter.params = settings.filter_params()
+        self._version = settings.version
+
+    def reset(self, angles: Vec3, rates: Vec3) -> None:
+        """Restart the setpoint filter at the measured attitude (rad) and rates (rad/s, clipped to the
+        reference rate limit) and hold the current yaw; the law forgets its internal state."""
+        lim = self.settings.ref_rate_limit
+        self.filter.params = self.settings.filter_params()
+        self.filter.reset(angles, tuple(min(max(r, -lim), lim) for r in rates))
+        self.hold_yaw = float(angles[2])
+        self.law.reset()
+
+    def reference(self, t: float, dt: float, mode: str, mode_entry_t: float, setpoint: Setpoint | None) -> Reference:
+        """The reference of `mode` at control time t (s), dt (s) since the last tick."""
+        if mode == "TRAJECTORY":
+            return paper_reference_scalar(t - mode_entry_t)
+        if mode == "HOLD" or setpoint is None:
+            return self.filter.update(dt, (0.0, 0.0, self.hold_yaw))
+        ff = setpoint.rate_ff
+        if setpoint.angles is None:  # rate-only setpoint: integrate the commanded rates into the target
+            a = self.filter.angle
+            target: Vec3 = (wrap_angle_scalar(a[0] + ff[0] * dt), wrap_angle_scalar(a[1] + ff[1] * dt),
+                            wrap_angle_scalar(a[2] + ff[2] * dt))
+        else:
+            target = setpoint.angles
+        return self.filter.update(dt, target, ff)
+
+    def update(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
+               setpoint: Setpoint | None, armed: bool) -> TickOutput:
+        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4).
+
+        Disarmed: the law still runs (telemetry shows what it would do) but the rotors get 0 and the
+        filter follows the measured attitude, so arming starts without a jump."""
+        ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
+        u, z1, z2 = self.law.step(t, state, ref)
+        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
+            self.counters["nonfinite_torque"] += 1
+            u = _ZERO3
+        if not armed:
+            self.reset(state.angles, state.rates)
+            return TickOutput(ref, z1, z2, u)
+        if mode == "OFFBOARD" and setpoint is not None and setpoint.thrust is not None:
+            thrust = setpoint.thrust * self.thrust_max
+        else:
+            thrust = self.hover_thrust
+        w, u1, tau, sat = self.mixer.allocate(thrust, u)
+        wm = self.w_max
+        c = (w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm)
+        if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in c):  # never emitted
+            self.counters["nonfinite_output"] += 1
+            c = (0.0, 0.0, 0.0, 0.0)
+        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
+
+    def idle(self, last: TickOutput, armed: bool) -> TickOutput:
+        """Outputs without a usable vehicle state (failsafe, no state yet): rotors at the configured idle
+        speed when armed, else 0; the last reference and errors are kept for the record."""
+        idle = self.idle_rotor_speed if armed else 0.0
+        c = min(1.0, idle / self.w_max)
+        return last._replace(torque=_ZERO3, thrust=0.0, rotor_speed=(idle,) * 4, controls=(c,) * 4,
+                             saturated=False)

@@ -1,0 +1,90 @@
+"""The MAVLink parameter protocol (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET → PARAM_VALUE).
+
+PX4's `mavlink_parameters.cpp` counterpart. `ParamService` holds the live settings
+(`attctl.params.LiveSettings`, replaced — never mutated — on every accepted write, its
+`version` bumped so the controller picks the change up on the next tick). Every value
+is MAV_PARAM_TYPE_REAL32. A refused write is answered with the unchanged value and a
+STATUSTEXT saying why (rate-limited per parameter so that a flood says it once per 0.2 s).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import replace
+
+from attctl import mavlink_io as mio
+from attctl.events import EventSink, Severity
+from attctl.gcs.links import GcsLinks, Peer
+from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
+
+MAV = mio.MAV
+
+
+def param_name(raw: bytes | str) -> str:
+    """A param_id field (bytes or str, NUL-padded to 16) → the name."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+class ParamService:
+    """Answers the parameter protocol on the GCS links; `live` is the current LiveSettings."""
+
+    def __init__(self, live: LiveSettings, links: GcsLinks, events: EventSink,
+                 log: Callable[[str], None], control_time: Callable[[], float]) -> None:
+        self.live = live
+        self.links = links
+        self.events = events
+        self.log = log
+        self.control_time = control_time
+        self.counters: Counter[str] = Counter()
+
+    def _value_args(self, name: str) -> tuple:
+        return (name.encode(), get_param(self.live, name), MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS),
+                PARAM_INDEX[name])
+
+    def send_value(self, now: float, peer: Peer, name: str, to_all: bool = False) -> None:
+        """PARAM_VALUE of `name` to the requester, or to every GCS peer (and the requester)."""
+        args = self._value_args(name)
+        if to_all:
+            self.links.broadcast(now, "param_value", *args)
+            if not peer.link.is_target(now, peer.addr):
+                peer.reply(now, "param_value", *args)
+        else:
+            peer.reply(now, "param_value", *args)
+
+    def on_request_list(self, now: float, peer: Peer) -> None:
+        for i, (name, value) in enumerate(all_params(self.live)):
+            peer.reply(now, "param_value", name.encode(), value, MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS), i)
+
+    def on_request_read(self, now: float, peer: Peer, param_id: bytes | str, param_index: int) -> None:
+        name = param_name(param_id)
+        if param_index >= 0:
+            name = PARAMS[param_index].name if param_index < len(PARAMS) else ""
+        if name in PARAM_INDEX:
+            self.send_value(now, peer, name)
+        else:
+            self.counters["param_unknown"] += 1
+            self.events.emit(now, f"Unknown parameter {name[:20]!r}", Severity.WARNING, key="pu", min_interval=0.5)
+
+    def on_set(self, now: float, peer: Peer, param_id: bytes | str, value: float) -> None:
+        name = param_name(param_id)
+        try:
+            self.live = set_param(self.live, name, float(value))
+        except ParamError as exc:
+            self.counters["param_refused"] += 1
+            key = f"param:{name}" if name in PARAM_INDEX else "param:unknown"  # a flood says it once per 0.2 s
+            self.events.emit(now, str(exc)[:50], Severity.WARNING, key=key, min_interval=0.2)
+            if name in PARAM_INDEX:
+                self.send_value(now, peer, name)
+            return
+        self.events.emit(now, f"{name} = {get_param(self.live, name):g}"[:50])
+        self.log(f"parameter {name} set at t={self.control_time():.4f} s, applied from the next tick")
+        self.send_value(now, peer, name, to_all=True)
+
+    def set_stream_rate(self, stream: str, hz: float) -> None:
+        """A stream's rate changed by command (not a parameter write: the law is not rebuilt)."""
+        streams = dict(self.live.streams)
+        streams[stream] = hz
+        self.live = replace(self.live, streams=streams)

@@ -1,0 +1,148 @@
+"""GCS telemetry streams: one builder per stream (PX4's streams/*.hpp), and their scheduler.
+
+The list of streams is `attctl.config.STREAMS` (name, message, default and highest rate,
+ATC_SR_* parameter); this module gives each its builder — a function of a `Snapshot`
+(what the vehicle is doing now, assembled by the service only when a stream is due)
+returning the message(s) to send as (message name, encode arguments). `StreamScheduler`
+keeps each stream's next due time on the monotonic clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from attctl import mavlink_io as mio
+from attctl.config import STREAMS
+from attctl.core.angles import euler_to_quat_scalar
+from attctl.core.laws import Reference
+
+MAV = mio.MAV
+Vec3 = tuple[float, float, float]
+Message = tuple[str, tuple[Any, ...]]
+
+SENSORS = (MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO | MAV.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+           | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | MAV.MAV_SYS_STATUS_PREARM_CHECK)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the streams report, at one moment.
+
+    uptime_s: seconds since the daemon started (time_boot_ms / time_usec count from it);
+    heartbeat: HEARTBEAT's (type, autopilot, base_mode, custom_mode, system_status);
+    angles rad, rates rad/s (zeros before the first state); ref the reference flown; thrust_norm the
+    collective thrust / its maximum; controls the four normalised rotor commands; torque_cmd / torque
+    the law's demand and what the rotors realise (N·m); healthy: vehicle state fresh and no failsafe;
+    prearm_ok: arming would be allowed now; load_permille: loop compute time / period × 1000;
+    errors: inputs refused so far.
+    """
+
+    uptime_s: float
+    heartbeat: tuple[int, int, int, int, int]
+    angles: Vec3
+    rates: Vec3
+    ref: Reference
+    thrust_norm: float
+    controls: tuple[float, float, float, float]
+    torque_cmd: Vec3
+    torque: Vec3
+    healthy: bool
+    prearm_ok: bool
+    load_permille: int
+    errors: int
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(self.uptime_s * 1000) & 0xFFFFFFFF
+
+    @property
+    def time_usec(self) -> int:
+        return int(self.uptime_s * 1e6)
+
+
+def _heartbeat(s: Snapshot) -> list[Message]:
+    return [("heartbeat", s.heartbeat)]
+
+
+def _sys_status(s: Snapshot) -> list[Message]:
+    health = SENSORS if s.healthy else 0
+    if not s.prearm_ok:
+        health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
+    return [("sys_status", (SENSORS, SENSORS, health, s.load_permille, 0, -1, -1, 0, min(s.errors, 65535),
+                            0, 0, 0, 0))]
+
+
+def _attitude(s: Snapshot) -> list[Message]:
+    return [("attitude", (s.time_boot_ms, *s.angles, *s.rates))]
+
+
+def _attitude_target(s: Snapshot) -> list[Message]:
+    a = s.ref.angle
+    q = list(euler_to_quat_scalar(float(a[0]), float(a[1]), float(a[2])))
+    return [("attitude_target", (s.time_boot_ms, 0, q, *(float(v) for v in s.ref.rate), float(s.thrust_norm)))]
+
+
+def _servo_output_raw(s: Snapshot) -> list[Message]:
+    pwm = [int(1000 + 1000 * min(1.0, max(0.0, c))) for c in s.controls] + [0] * 4
+    return [("servo_output_raw", (s.time_usec & 0xFFFFFFFF, 0, *pwm))]
+
+
+def _actuator_output_status(s: Snapshot) -> list[Message]:
+    return [("actuator_output_status", (s.time_usec, 4, [float(c) for c in s.controls] + [0.0] * 28))]
+
+
+def _debug_vect(s: Snapshot) -> list[Message]:
+    tu = s.time_usec
+    return [("debug_vect", (b"TORQUE_CMD", tu, *(float(v) for v in s.torque_cmd))),
+            ("debug_vect", (b"TORQUE", tu, *(float(v) for v in s.torque)))]
+
+
+BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
+    "heartbeat": _heartbeat,
+    "sys_status": _sys_status,
+    "attitude": _attitude,
+    "attitude_target": _attitude_target,
+    "servo_output_raw": _servo_output_raw,
+    "actuator_output_status": _actuator_output_status,
+    "debug_vect": _debug_vect,
+}
+assert set(BUILDERS) == {sp.name for sp in STREAMS}, "every stream of attctl.config.STREAMS needs a builder"
+
+#: MAVLink message id → stream name (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE).
+STREAM_BY_ID = {getattr(MAV, f"MAVLINK_MSG_ID_{sp.message}"): sp.name for sp in STREAMS}
+STREAM_SPEC = {sp.name: sp for sp in STREAMS}
+
+
+def build(name: str, snap: Snapshot) -> list[Message]:
+    """The message(s) of stream `name` for this snapshot."""
+    return BUILDERS[name](snap)
+
+
+class StreamScheduler:
+    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off)."""
+
+    def __init__(self, now: float = 0.0) -> None:
+        self.next_due = {sp.name: now for sp in STREAMS}
+
+    def due(self, now: float, rates: dict[str, float]) -> list[str]:
+        """The streams due at `now`; their next time is advanced by one period (re-phased after a stall)."""
+        out = []
+        for name, hz in rates.items():
+            if hz <= 0 or now < self.next_due[name]:
+                continue
+            out.append(name)
+            nxt = self.next_due[name] + 1.0 / hz
+            self.next_due[name] = nxt if nxt > now else now + 1.0 / hz
+        return out
+
+    def next_time(self, rates: dict[str, float], default: float) -> float:
+        """When the next stream falls due (`default` if none runs)."""
+        times = [self.next_due[n] for n, hz in rates.items() if hz > 0]
+        return min(times) if times else default
+
+    def restart(self, names: Iterable[str], now: float) -> None:
+        """Send these streams at the next opportunity (a rate was changed)."""
+        for n in names:
+            self.next_due[n] = now

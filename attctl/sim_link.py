@@ -1,0 +1,189 @@
+"""The sim link: vehicle state in (ATTITUDE / HIL_STATE_QUATERNION), actuator controls out.
+
+`SimLink` owns the UDP link to the vehicle or SITL (DESIGN.md "Links and messages"):
+it takes state only from the vehicle (the configured remote for `udpout:`, or for a
+listening link the first sender, replaced only once it has been silent for the state
+timeout), decodes and validates it into `VehicleState`, and sends the one
+`HIL_ACTUATOR_CONTROLS` form there is: controls[0..3] = Ω_i/Ω_max ∈ [0, 1], `mode` with
+MAV_MODE_FLAG_SAFETY_ARMED when armed, `flags` HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP in
+lockstep, time_usec echoing the µs stamp of the state it answers. `classify_step`
+tells the lockstep driver what a new state's time stamp means.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from attctl import mavlink_io as mio
+from attctl.core.angles import quat_to_euler_scalar
+from attctl.events import EventSink, Severity
+
+MAV = mio.MAV
+_ZERO12 = (0.0,) * 12
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
+    rad/s, received (monotonic s), t_us the vehicle time stamp exactly as sent (µs), which every
+    HIL_ACTUATOR_CONTROLS answering this state must carry."""
+
+    t: float
+    angles: tuple[float, float, float]
+    rates: tuple[float, float, float]
+    received: float
+    t_us: int
+
+
+def classify_step(prev_t_us: int | None, t_us: int, period_us: int) -> str:
+    """What a lockstep state stamped t_us (µs) means after one stamped prev_t_us: 'first', 'restart' (time
+    went backwards: the vehicle restarted), 'repeat' (a resend: answer it again), 'mismatch' (the sim step is
+    not our control period) or 'ok'."""
+    if prev_t_us is None:
+        return "first"
+    dt_us = t_us - prev_t_us
+    if dt_us < 0:
+        return "restart"
+    if dt_us == 0:
+        return "repeat"
+    return "ok" if dt_us == period_us else "mismatch"
+
+
+class SimLink:
+    """The link to the vehicle: `open()` binds; `poll(now)` returns the valid states received; `send_*` answer."""
+
+    def __init__(self, endpoint: str, sysid: int, compid: int, lockstep: bool, quat_tolerance: float,
+                 max_rate: float, events: EventSink, tap: Callable[[bytes], None] | None = None) -> None:
+        self.endpoint = endpoint
+        self.lockstep = lockstep
+        self.quat_tolerance = quat_tolerance
+        self.max_rate = max_rate
+        self.events = events
+        self.tap = tap
+        self.codec = mio.MavCodec(sysid, compid)
+        self.link: mio.UdpLink | None = None
+        self.counters: Counter[str] = Counter()
+        self._peer: tuple | None = None
+        self._peer_seen = 0.0
+        self._flags = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
+
+    def open(self) -> None:
+        """Bind the UDP socket (mio.LinkError when the port is taken or the host unknown)."""
+        self.link = mio.UdpLink(self.endpoint, name="sim link", peer_timeout=5.0, reply_to_peers=False)
+
+    @property
+    def sock(self) -> socket.socket:
+        """The UDP socket (for select/poll)."""
+        assert self.link is not None
+        return self.link.sock
+
+    @property
+    def local_port(self) -> int:
+        assert self.link is not None
+        return int(self.link.local_address[1])
+
+    def close(self) -> None:
+        if self.link is not None:
+            self.link.close()
+
+    # -- in ------------------------------------------------------------------------------------------------
+
+    def _sender_ok(self, addr: tuple, now: float, state_timeout: float) -> bool:
+        link = self.link
+        assert link is not None
+        if link.remote is not None:
+            return mio._same_addr(addr, link.remote)
+        if self._peer is None or now - self._peer_seen > state_timeout:
+            self._peer = addr
+        if addr == self._peer:
+            self._peer_seen = now
+            return True
+        return False
+
+    def poll(self, now: float, state_timeout: float, max_datagrams: int = 64) -> list[VehicleState]:
+        """Valid states received since the last call, oldest first; strangers, garbage and bad values are
+        refused and counted. `state_timeout` (s): how long a listening link keeps its first sender."""
+        assert self.link is not None
+        out = []
+        for data, addr in self.link.recv(now, max_datagrams):
+            if not self._sender_ok(addr, now, state_timeout):
+                self.counters["sim_foreign"] += 1
+                self.events.emit(now, "Refused traffic on the sim link from a stranger", Severity.WARNING,
+                                 key="sim_foreign", min_interval=5.0)
+                continue
+            st = self._decode(data, now)
+            if st is not None:
+                out.append(st)
+        return out
+
+    def _decode(self, data: bytes, now: float) -> VehicleState | None:
+        msgs = self.codec.decode(data)
+        att = None
+        t_us = None
+        for m in msgs:
+            if self.tap is not None:
+                self.tap(bytes(m.get_msgbuf()))
+            mt = m.get_type()
+            if mt == "ATTITUDE":
+                att = m
+            elif mt == "HIL_STATE_QUATERNION":
+                t_us = m.time_usec
+                if att is None:
+                    att = m
+            elif mt != "HEARTBEAT":
+                self.counters["sim_ignored"] += 1
+        if att is None:
+            if not msgs:
+                self.counters["sim_malformed"] += 1
+            return None
+        return self._state(att, t_us, now)
+
+    def _state(self, m: mio.MAVLinkMessage, t_us: int | None, now: float) -> VehicleState | None:
+        """Validate an ATTITUDE (or HIL_STATE_QUATERNION) into a VehicleState; None if refused."""
+        try:
+            if m.get_type() == "ATTITUDE":
+                ang = (float(m.roll), float(m.pitch), float(m.yaw))
+                if t_us is None:
+                    t_us = int(m.time_boot_ms) * 1000
+            else:
+                q = [float(v) for v in m.attitude_quaternion]
+                n = math.sqrt(sum(v * v for v in q)) if all(map(math.isfinite, q)) else math.nan
+                if not abs(n - 1.0) <= self.quat_tolerance:
+                    self.counters["state_rejected"] += 1
+                    return None
+                ang = quat_to_euler_scalar(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+            rates = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
+        except (AttributeError, TypeError, ValueError):
+            self.counters["state_rejected"] += 1
+            return None
+        lim_a, lim_r = math.pi + 1e-3, self.max_rate
+        ok = all(math.isfinite(a) and abs(a) <= lim_a for a in ang) and \
+            all(math.isfinite(r) and abs(r) <= lim_r for r in rates)
+        if not ok:
+            self.counters["state_rejected"] += 1
+            self.events.emit(now, "Vehicle state rejected (non-finite or out of range)", Severity.WARNING,
+                             key="state_rejected", min_interval=2.0)
+            return None
+        return VehicleState(t_us * 1e-6, ang, rates, now, int(t_us))
+
+    # -- out -----------------------------------------------------------------------------------------------
+
+    def _send(self, now: float, pkt: bytes) -> None:
+        assert self.link is not None
+        self.link.send(pkt, now)
+        if self.tap is not None:
+            self.tap(pkt)
+
+    def send_controls(self, now: float, t_us: int, controls: tuple[float, float, float, float],
+                      armed: bool) -> None:
+        """HIL_ACTUATOR_CONTROLS answering the state stamped t_us (µs): controls Ω_i/Ω_max for rotors 1–4."""
+        mode = MAV.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        self._send(now, self.codec.encode("hil_actuator_controls", t_us, (*controls, *_ZERO12), mode, self._flags))
+
+    def send_heartbeat(self, now: float, args: tuple) -> None:
+        """Our HEARTBEAT to the vehicle (the SITL learns its client from it)."""
+        self._send(now, self.codec.encode("heartbeat", *args))

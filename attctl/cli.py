@@ -19,7 +19,7 @@ from attctl.config import AttctlConfig, ConfigError, load_config
 DELEGATED = {
     "run": ("attctl.service", "the controller daemon (MAVLink service, fixed-rate loop)"),
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
-    "telemetry": ("attctl.telemetry", "subscribe to the Zenoh telemetry and print it"),
+    "telemetry": ("attctl.telemetry.cli", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
     "bench": ("sitl.bench", "performance figures"),

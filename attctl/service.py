@@ -230,6 +230,7 @@ class Daemon:
         try:
             self.telemetry = tm.Telemetry(settings, log=log)
             self.telemetry.set_config_provider(self.config_doc)
+            self.telemetry.open()
         except Exception as exc:
             log(f"warning: telemetry off: {exc}")
             self.telemetry = None

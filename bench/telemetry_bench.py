@@ -97,7 +97,7 @@ def caller_cost(tel_every: Telemetry, tel_100: Telemetry, ticks: int) -> dict[st
     af = Airframe()
     law = make_law("nftbsc", LawParams(), af)
     ref = Reference(np.zeros(3), np.zeros(3), np.zeros(3))
-    disabled = Telemetry(TelemetrySettings(enabled=False))
+    disabled = Telemetry(TelemetrySettings(enabled=False)).open()
 
     def noop(t: float, sample: dict) -> None:
         return None
@@ -197,9 +197,9 @@ def main() -> int:
         if proc.stdout.readline().strip() != "ready":
             print("subscriber failed to start", file=sys.stderr)
             return 1
-        tel_every = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="bench/1", state_hz=0.0))
+        tel_every = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="bench/1", state_hz=0.0)).open()
         tel_100 = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:0",), connect=(ep,),
-                                              key_prefix="bench/2", state_hz=100.0))
+                                              key_prefix="bench/2", state_hz=100.0)).open()
         time.sleep(1.5)  # let the subscriber's session match the publishers
         cost = caller_cost(tel_every, tel_100, args.ticks)
         print("caller cost at a paced 1 kHz tick (µs; tick = NFTBSC law step + sample dict + publish_state)")

@@ -280,7 +280,7 @@ def telemetry_us_per_tick(samples: int) -> tuple[float | None, dict[str, Any]]:
     port = free_tcp_port()
     msgs: list[str] = []
     tm = Telemetry(TelemetrySettings(listen=(f"tcp/127.0.0.1:{port}",), key_prefix="attctl/bench", state_hz=0.0),
-                   log=msgs.append)
+                   log=msgs.append).open()
     try:
         if not tm.active:
             return None, {"error": "telemetry did not start: " + "; ".join(msgs)}

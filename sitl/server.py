@@ -560,6 +560,8 @@ class SitlServer:
     # -- main loops -------------------------------------------------------------------
     def run(self) -> int:
         cfg = self.cfg.sim
+        if self.tm is not None:
+            self.tm.open()  # never raises: a failure is logged and the SITL runs without it
         self.log.write(f"sitl: listening on udp {cfg.host}:{self.port} ({cfg.mode}, dt {cfg.dt:g} s, "
                        f"speed {cfg.speed}, model {self.cfg.plant.model})\n")
         # The machine-readable line whoever started us waits for (ports bound, about to serve).

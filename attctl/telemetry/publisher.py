@@ -139,7 +139,6 @@ class Telemetry:
         self._thread: threading.Thread | None = None
         self.endpoints: dict[str, list[str]] = {"listen": [], "connect": []}
         self._opened = False
-        self.open()  # TEMP-SPLIT
 
     # -- setup -------------------------------------------------------------------------------------
 

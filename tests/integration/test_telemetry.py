@@ -127,7 +127,7 @@ def check_state(p: dict) -> None:
 
 def test_state_decimated_to_state_hz_with_every_field_typed(port: int, closer: list) -> None:
     tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/7", state_hz=50.0),
-                    log=print)
+                    log=print).open()
     closer.append(tel)
     assert tel.active
     sink = Sink([endpoint(port)])
@@ -158,7 +158,7 @@ def test_state_decimated_to_state_hz_with_every_field_typed(port: int, closer: l
 
 
 def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/3", state_hz=0.0))
+    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/3", state_hz=0.0)).open()
     closer.append(tel)
     sink = Sink([endpoint(port)])
     closer.append(sink)
@@ -172,7 +172,7 @@ def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -
     # configured like vehicles 2..N of the demo (listen [], connect to vehicle 1): it still listens on an
     # ephemeral loopback port, which gossip hands to the sink — zenoh peers do not relay for peers
     tel2 = Telemetry(TelemetrySettings(listen=(), connect=(endpoint(port),), key_prefix="attctl/4",
-                                       state_hz=10.0))
+                                       state_hz=10.0)).open()
     closer.append(tel2)
     connect_probe(tel2, sink)
     for t, seq in [(5.0, 0), (5.05, 1), (5.1, 2), (0.0, 3), (0.05, 4), (0.1, 5), (float("nan"), 6)]:
@@ -183,9 +183,9 @@ def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -
 
 
 def test_loop_status_events_truth_and_config_query(port: int, closer: list) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/2"))
+    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/2")).open()
     closer.append(tel)
-    sitl = Telemetry(TelemetrySettings(listen=(), connect=(endpoint(port),), key_prefix="sitl/2"))
+    sitl = Telemetry(TelemetrySettings(listen=(), connect=(endpoint(port),), key_prefix="sitl/2")).open()
     closer.append(sitl)
     sink = Sink([endpoint(port)], key="**")
     closer.append(sink)
@@ -246,18 +246,18 @@ def test_unreachable_connect_and_failing_listen_never_raise(closer: list) -> Non
     sample = make_sample(0.0, 0)
 
     logs: list[str] = []
-    peer = Telemetry(TelemetrySettings(listen=(), connect=(dead,), state_hz=0.0), log=logs.append)
+    peer = Telemetry(TelemetrySettings(listen=(), connect=(dead,), state_hz=0.0), log=logs.append).open()
     closer.append(peer)
     assert peer.active and not logs  # a peer keeps retrying the endpoint in the background
 
     client_logs: list[str] = []
-    client = Telemetry(TelemetrySettings(mode="client", connect=(dead,)), log=client_logs.append)
+    client = Telemetry(TelemetrySettings(mode="client", connect=(dead,)), log=client_logs.append).open()
     closer.append(client)
     assert not client.active
     assert len(client_logs) == 1 and client_logs[0].startswith("telemetry off:")
 
     bad_logs: list[str] = []
-    bad = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:99999",)), log=bad_logs.append)
+    bad = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:99999",)), log=bad_logs.append).open()
     closer.append(bad)
     assert not bad.active and bad_logs[0].startswith("telemetry off:")
 
@@ -273,15 +273,15 @@ def test_unreachable_connect_and_failing_listen_never_raise(closer: list) -> Non
     assert peer.active and peer.stats()["errors"] == 0
     assert client.stats() == {"active": False, "published": 0, "dropped": 0, "errors": 0, "queued": 0,
                               "keys": {}}
-    assert not Telemetry(TelemetrySettings(enabled=False)).active
+    assert not Telemetry(TelemetrySettings(enabled=False)).open().active
 
 
 def test_session_failure_at_runtime_turns_telemetry_off(port: int, closer: list) -> None:
     logs: list[str] = []
-    hub = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/1", state_hz=0.0))
+    hub = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/1", state_hz=0.0)).open()
     closer.append(hub)
     tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/2", state_hz=0.0),
-                    log=logs.append)
+                    log=logs.append).open()
     closer.append(tel)
     sink = Sink([endpoint(port)])
     closer.append(sink)
@@ -303,7 +303,7 @@ def test_session_failure_at_runtime_turns_telemetry_off(port: int, closer: list)
 
 
 def test_close_is_idempotent_bounded_and_flushes(port: int) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/5", state_hz=0.0))
+    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/5", state_hz=0.0)).open()
     sink = Sink([endpoint(port)])
     try:
         connect_probe(tel, sink)
@@ -324,7 +324,7 @@ def test_close_is_idempotent_bounded_and_flushes(port: int) -> None:
 
 
 def test_bounded_queue_drops_and_counts_when_full() -> None:
-    tel = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:0",), key_prefix="attctl/6", state_hz=0.0))
+    tel = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:0",), key_prefix="attctl/6", state_hz=0.0)).open()
     try:
         assert tel.active
         sample = make_sample(0.0, 0)
@@ -399,9 +399,9 @@ class Feeder:
 def test_listen_in_use_fallback_one_subscriber_and_cli_see_both(port: int, closer: list) -> None:
     ep = endpoint(port)
     logs: list[str] = []
-    v1 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/1", state_hz=0.0), log=logs.append)
+    v1 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/1", state_hz=0.0), log=logs.append).open()
     closer.append(v1)
-    v2 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/2", state_hz=0.0), log=logs.append)
+    v2 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/2", state_hz=0.0), log=logs.append).open()
     closer.append(v2)
     assert v1.active and v2.active
     assert len(logs) == 1 and ep in logs[0] and "connecting to it" in logs[0]
@@ -459,7 +459,7 @@ def test_cli_client_waits_for_router_then_receives_and_queries(port: int, closer
         assert first_err and "waiting for a zenoh router/peer" in first_err[0]
         time.sleep(1.2)
         assert proc.poll() is None
-        tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/9", state_hz=0.0))
+        tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/9", state_hz=0.0)).open()
         closer.append(tel)
         tel.set_config_provider(lambda: {"law": "cbsc"})
         feeder = Feeder([tel], hz=50.0)

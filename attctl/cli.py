@@ -19,7 +19,7 @@ from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
 #: Subcommands whose module parses its own arguments: name → (module, help).
 DELEGATED = {
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
-    "telemetry": ("attctl.telemetry", "subscribe to the Zenoh telemetry and print it"),
+    "telemetry": ("attctl.telemetry.cli", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
     "bench": ("sitl.bench", "performance figures"),

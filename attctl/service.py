@@ -162,7 +162,7 @@ class Daemon:
         try:
             telemetry = tm.Telemetry(settings, log=log)
             telemetry.set_config_provider(self.reporter.config_doc)
-            return telemetry
+            return telemetry.open()
         except Exception as exc:
             log(f"warning: telemetry off: {exc}")
             return None

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
+from attctl.logs import FORMATS, LEVELS, setup_logging
 
 #: Subcommands whose module parses its own arguments: name → (module, help).
 DELEGATED = {
@@ -79,8 +80,18 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="vehicle instance N (as PX4's -i): sysid N+1, sim port 4560+N, offboard ports "
                         "14540+N / 14580+N, GCS local port 18570+N; --set still overrides")
     p.add_argument("--tlog", help="record all MAVLink traffic to this .tlog file")
+    p.add_argument("--params", metavar="FILE",
+                   help="parameter file (default: $XDG_STATE_HOME/attctl/params-<sysid>.yaml); same as "
+                        "--set params.file=FILE")
+    p.add_argument("--no-params", action="store_true",
+                   help="no parameter storage: values set over MAVLink last until the daemon stops")
     p.add_argument("--duration", type=float, help="stop after this many wall-clock seconds")
     p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
+    p.add_argument("--check-config", action="store_true",
+                   help="validate the configuration (and the files it names), print it and exit: 0 valid, 2 not")
+    p.add_argument("--log-level", default="info", choices=LEVELS, help="log level (default info)")
+    p.add_argument("--log-format", default="text", choices=FORMATS,
+                   help="text: '[attctl HH:MM:SS] message' lines; json: one JSON object per line")
     return p
 
 
@@ -90,9 +101,15 @@ def cmd_run(argv: Sequence[str]) -> int:
     from attctl.service import Daemon
 
     args = _run_parser().parse_args(argv)
+    setup_logging(args.log_level, args.log_format)
     if not (0 <= args.instance <= 254):
         raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
-    cfg = load_config(AttctlConfig, args.config, instance_sets(args.instance) + list(args.set))
+    sets = instance_sets(args.instance) + list(args.set)
+    if args.params:
+        sets.append(f"params.file={args.params}")
+    if args.no_params:
+        sets.append("params.store=false")
+    cfg = load_config(AttctlConfig, args.config, sets)
     if args.print_config:
         import yaml
 
@@ -102,6 +119,14 @@ def cmd_run(argv: Sequence[str]) -> int:
         if fname and not Path(fname).resolve().parent.is_dir():
             raise ConfigError(f"output directory of {fname} does not exist")
     daemon = Daemon(cfg, tlog=args.tlog, max_wall=args.duration)
+    if args.check_config:
+        import yaml
+
+        if daemon.params.store is not None:
+            daemon.params.load_stored()  # the parameter file must parse too
+        print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True), end="")
+        print("attctl run: configuration OK", file=sys.stderr)
+        return 0
     stops = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -124,6 +149,9 @@ def cmd_run(argv: Sequence[str]) -> int:
         daemon.shutdown()
         print(f"attctl run: {exc}", file=sys.stderr)
         return 2
+    except ConfigError:
+        daemon.shutdown()
+        raise
     return daemon.run()
 
 

@@ -427,6 +427,15 @@ class RecordConfig:
 
 
 @dataclass(frozen=True)
+class ParamsConfig:
+    """Parameter storage: PARAM_SET values persist in a per-vehicle file (attctl.param_store)."""
+
+    store: bool = field_(True, doc="keep parameters changed over MAVLink across restarts")
+    file: str | None = field_(None, doc="the parameter file; null: $XDG_STATE_HOME/attctl/params-<sysid>.yaml "
+                                        "(~/.local/state/attctl/...)")
+
+
+@dataclass(frozen=True)
 class AttctlConfig:
     """The daemon's whole configuration (configs/default.yaml)."""
 
@@ -440,3 +449,4 @@ class AttctlConfig:
     signing: SigningConfig = field_(SigningConfig())
     telemetry: TelemetryConfig = field_(TelemetryConfig())
     record: RecordConfig = field_(RecordConfig())
+    params: ParamsConfig = field_(ParamsConfig())

@@ -26,9 +26,9 @@ the loop runs on absolute monotonic deadlines and uses the newest state, checkin
 from __future__ import annotations
 
 import json
+import logging
 import os
 import select
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -44,10 +44,13 @@ from attctl.gcs.links import GcsLinks, LinkSpec, Peer
 from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
 from attctl.gcs.streams import StreamScheduler
+from attctl.logs import level_of, log
 from attctl.loop import FixedRateClock, LoopStats, apply_realtime
+from attctl.param_store import ParamStore, ParamStoreError, default_path
 from attctl.params import LiveSettings
 from attctl.recorder import StateRecorder
 from attctl.reporting import Reporter
+from attctl.sdnotify import Notifier
 from attctl.sim_link import SimLink
 
 SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info",
@@ -55,10 +58,6 @@ SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "war
 #: Test-only fault injection (the safe-stop tests): "tick:N" raises in the N-th tick,
 #: "handler:MSGTYPE" in the handler of that GCS message type.
 FAULT_ENV = "ATTCTL_TEST_FAULT"
-
-
-def log(msg: str) -> None:
-    print(f"[attctl {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
 def _signed_drag(cfg: AttctlConfig) -> bool:
@@ -106,7 +105,8 @@ class Daemon:
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
                             links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
-        self.params = ParamService(live, self.gcs, self.events, log, lambda: self.flight.control_time())
+        store = ParamStore(cfg.params.file or default_path(links.sysid), links.sysid) if cfg.params.store else None
+        self.params = ParamService(live, self.gcs, self.events, log, lambda: self.flight.control_time(), store)
         self.stats = LoopStats()
         self.flight = Flight(Commander(cfg.mode, safety.auto_arm), controller, self.params, self.sim, self.events,
                              self.stats, lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
@@ -128,15 +128,39 @@ class Daemon:
         self.recorder = StateRecorder(cfg.record.state_file) if cfg.record.state_file else None
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
+        self.notifier = Notifier()
         self.running = True
         self.opened = False
         self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
 
     # ------------------------------------------------------------------ start-up and shutdown
+    def load_params(self) -> None:
+        """Apply the stored parameters (ParamStoreError, exit 2, when the file is unusable). The default
+        location being unwritable turns storage off with a warning; an explicit `params.file` must work."""
+        store = self.params.store
+        if store is None:
+            log("parameter storage off: parameters changed over MAVLink last until the daemon stops")
+            return
+        try:
+            store.check_writable()
+        except OSError as exc:
+            if self.cfg.params.file:
+                raise ParamStoreError(f"parameter file {store.path}: cannot write there: {exc}") from exc
+            log(f"warning: parameter storage off: {exc}", logging.WARNING)
+            self.params.store = None
+            return
+        n = self.params.load_stored()
+        log(f"parameters: {n} value(s) from {store.path}" if store.path.exists()
+            else f"parameters: no file at {store.path} yet (defaults; written on the first change)")
+        self.flight.controller.configure(self.params.live)
+
     def open(self) -> None:
-        """Bind the sim and GCS links, open the tlog and the state record, start the telemetry;
-        mio.LinkError when a port is taken; OSError when a file cannot be opened."""
+        """Load the stored parameters, bind the sim and GCS links, open the tlog and the state record, start
+        the telemetry; ParamStoreError for an unusable parameter file, mio.LinkError when a port is taken,
+        OSError when a file cannot be opened."""
         self.opened = True
+        self.load_params()
+        self.notifier.open()
         self.sim.open()
         self.gcs.open()
         if self.tlog_path:
@@ -153,7 +177,7 @@ class Daemon:
         try:
             from attctl import telemetry as tm
         except Exception as exc:  # zenoh missing or broken: fly without it
-            log(f"warning: telemetry off: {exc}")
+            log(f"warning: telemetry off: {exc}", logging.WARNING)
             return None
         settings = tm.TelemetrySettings(
             enabled=True, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
@@ -164,7 +188,7 @@ class Daemon:
             telemetry.set_config_provider(self.reporter.config_doc)
             return telemetry.open()
         except Exception as exc:
-            log(f"warning: telemetry off: {exc}")
+            log(f"warning: telemetry off: {exc}", logging.WARNING)
             return None
 
     def stop(self, *_args: object) -> None:
@@ -173,6 +197,7 @@ class Daemon:
     def shutdown(self) -> None:
         """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
         self.flight.stop_rotors(self.clock(), repeats=3)
+        self.notifier.stopping()
         now = self.clock()
         rep = self.reporter
         steps: list[tuple[str, Callable[[], object]]] = [
@@ -180,15 +205,16 @@ class Daemon:
             ("stats", lambda: log("stopped: rotors commanded to zero; " + json.dumps(
                 {**rep.loop_doc(now), "counters": rep.counters()}))),
             ("telemetry", lambda: self._close_telemetry(now)),
+            ("parameters", lambda: self.params.store.close() if self.params.store is not None else None),
             ("tlog", lambda: self.tlog.close() if self.tlog is not None else None),
             ("state record", lambda: self.recorder.close() if self.recorder is not None else None),
-            ("links", lambda: (self.sim.close(), self.gcs.close())),
+            ("links", lambda: (self.sim.close(), self.gcs.close(), self.notifier.close())),
         ]
         for what, fn in steps:
             try:
                 fn()
             except Exception as exc:
-                log(f"warning: shutdown: {what}: {type(exc).__name__}: {exc}")
+                log(f"warning: shutdown: {what}: {type(exc).__name__}: {exc}", logging.WARNING)
 
     def _close_telemetry(self, now: float) -> None:
         if self.telemetry is not None:
@@ -202,7 +228,7 @@ class Daemon:
 
     def _publish_event(self, text: str, severity: Severity) -> None:
         """An event to the log, every GCS (STATUSTEXT) and the telemetry."""
-        log(text)
+        log(text, level_of(int(severity)))
         if self.opened:
             self.gcs.broadcast(self.clock(), "statustext", int(severity), text[:50].encode())
         if self.telemetry is not None:
@@ -241,6 +267,7 @@ class Daemon:
                  "offboard_local_port": ports["off"],
                  "zenoh_listen": self.telemetry.endpoints["listen"] if self.telemetry is not None else []}
         log("ready " + json.dumps(ready))
+        self.notifier.ready(f"flying, sysid {self.sysid}")
 
     def _loop(self) -> None:
         cfg = self.cfg
@@ -286,6 +313,7 @@ class Daemon:
                 self.receiver.handle(now, max(until, now + 50e-6))
             fl.check_state_age(now)
             rep.side_outputs(now)
+            self.notifier.watchdog(now)
 
     # ------------------------------------------------------------------ test-only fault hook
     def _install_fault_hook(self, spec: str) -> None:
@@ -299,4 +327,4 @@ class Daemon:
             self.receiver.table[arg] = (faulty, self.receiver.table[arg][1])
 
 
-__all__ = ["Daemon", "InjectedFault", "log"]
+__all__ = ["Daemon", "InjectedFault"]

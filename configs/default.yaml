@@ -87,3 +87,6 @@ telemetry:
 record:
   tlog: null
   state_file: null
+params:
+  store: true
+  file: null

@@ -49,6 +49,7 @@ class CommandHandler:
             MAV.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_message_interval,
             MAV.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._autopilot_capabilities,
+            MAV.MAV_CMD_PREFLIGHT_STORAGE: lambda now, peer, p: self.params.storage_command(now, p[0]),
         }
 
     def handle(self, now: float, peer: Peer, command: int, params: list[float]) -> None:

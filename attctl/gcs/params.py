@@ -5,6 +5,11 @@ PX4's `mavlink_parameters.cpp` counterpart. `ParamService` holds the live settin
 `version` bumped so the controller picks the change up on the next tick). Every value
 is MAV_PARAM_TYPE_REAL32. A refused write is answered with the unchanged value and a
 STATUSTEXT saying why (rate-limited per parameter so that a flood says it once per 0.2 s).
+
+Storage (attctl.param_store): every accepted write is persisted — the values that differ
+from the defaults (the configuration's) — and MAV_CMD_PREFLIGHT_STORAGE reloads (param1 = 0),
+saves (1) or resets to the defaults (2, and 4 "reset all"), as PX4's commander does; every
+parameter whose value changed is announced with PARAM_VALUE to all ground stations.
 """
 
 from __future__ import annotations
@@ -14,8 +19,9 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from attctl import mavlink_io as mio
-from attctl.events import EventSink, Severity
+from attctl.events import EventSink, Result, Severity
 from attctl.gcs.links import GcsLinks, Peer
+from attctl.param_store import ParamStore, ParamStoreError
 from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
 
 MAV = mio.MAV
@@ -32,8 +38,11 @@ class ParamService:
     """Answers the parameter protocol on the GCS links; `live` is the current LiveSettings."""
 
     def __init__(self, live: LiveSettings, links: GcsLinks, events: EventSink,
-                 log: Callable[[str], None], control_time: Callable[[], float]) -> None:
+                 log: Callable[[str], None], control_time: Callable[[], float],
+                 store: ParamStore | None = None) -> None:
+        self.defaults = live
         self.live = live
+        self.store = store
         self.links = links
         self.events = events
         self.log = log
@@ -82,6 +91,72 @@ class ParamService:
         self.events.emit(now, f"{name} = {get_param(self.live, name):g}"[:50])
         self.log(f"parameter {name} set at t={self.control_time():.4f} s, applied from the next tick")
         self.send_value(now, peer, name, to_all=True)
+        self.persist()
+
+    # -- storage ---------------------------------------------------------------------------------------
+
+    def changed(self) -> dict[str, float]:
+        """{name: value} of the parameters that differ from the defaults."""
+        out = {}
+        for p in PARAMS:
+            v = get_param(self.live, p.name)
+            if v != get_param(self.defaults, p.name):
+                out[p.name] = v
+        return out
+
+    def persist(self) -> None:
+        """Hand the changed values to the store's writer thread (nothing when storage is off)."""
+        if self.store is not None:
+            self.store.save_async(self.changed())
+
+    def _with_stored(self, values: dict[str, float], where: str) -> LiveSettings:
+        live = self.defaults
+        for name, value in values.items():
+            try:
+                live = set_param(live, name, value)
+            except ParamError as exc:
+                raise ParamStoreError(f"parameter file {where}: {exc}") from exc
+        return replace(live, version=self.live.version + 1)
+
+    def load_stored(self) -> int:
+        """At start: the defaults with the stored values applied; how many came from the file."""
+        if self.store is None:
+            return 0
+        values = self.store.load()
+        self.live = self._with_stored(values, str(self.store.path))
+        return len(values)
+
+    def _announce(self, now: float, before: LiveSettings) -> None:
+        for p in PARAMS:
+            if get_param(before, p.name) != get_param(self.live, p.name):
+                self.links.broadcast(now, "param_value", *self._value_args(p.name))
+
+    def storage_command(self, now: float, action: float) -> Result:
+        """MAV_CMD_PREFLIGHT_STORAGE param1: 0 reload from storage, 1 write, 2 / 4 reset to the defaults."""
+        before = self.live
+        if action in (2.0, 4.0):
+            self.live = replace(self.defaults, version=self.live.version + 1)
+            self._announce(now, before)
+            self.persist()
+            self.events.emit(now, "Parameters reset to defaults")
+            return Result.ACCEPTED
+        if action not in (0.0, 1.0):
+            return Result.UNSUPPORTED
+        if self.store is None:
+            self.events.emit(now, "Parameter storage is off", Severity.WARNING)
+            return Result.DENIED
+        if action == 1.0:
+            self.persist()
+            return Result.ACCEPTED
+        try:
+            self.live = self._with_stored(self.store.load(), str(self.store.path))
+        except ParamStoreError as exc:
+            self.events.emit(now, f"Parameter reload failed: {exc}"[:50], Severity.ERROR)
+            self.log(str(exc))
+            return Result.FAILED
+        self._announce(now, before)
+        self.events.emit(now, "Parameters reloaded from storage")
+        return Result.ACCEPTED
 
     def set_stream_rate(self, stream: str, hz: float) -> None:
         """A stream's rate changed by command (not a parameter write: the law is not rebuilt)."""

@@ -42,6 +42,6 @@ WORKDIR /home/attctl
 EXPOSE 14550/udp 14540/udp 18570/udp 14580/udp 4560/udp 7447/tcp
 # `attctl run`: a MAVLink HEARTBEAT to the daemon's GCS port must be answered; demo and sitl: healthy while running
 HEALTHCHECK --interval=30s --timeout=10s --start-period=20s --retries=3 \
-    CMD ["python", "-c", "import sys; from attctl.demo import healthcheck; sys.exit(healthcheck())"]
+    CMD ["python", "-c", "import sys; from attctl.demo.health import healthcheck; sys.exit(healthcheck())"]
 ENTRYPOINT ["attctl"]
 CMD ["demo"]

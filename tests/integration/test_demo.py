@@ -1,4 +1,4 @@
-"""`attctl demo` end to end (real `attctl sitl` + `attctl run` subprocesses on free loopback UDP ports),
+"""`attctl demo` end to end (real `attctl sitl` + `attctl run` subprocesses on OS-chosen loopback UDP ports),
 the Dockerfile (hadolint), the container health check and the configs/ examples.
 
 Child processes are found through /proc (ppid of the demo) and checked with /proc/<pid>/stat;
@@ -20,9 +20,10 @@ from pathlib import Path
 
 import pytest
 
+from attctl import procs
 from attctl.config import AttctlConfig, ConfigError, load_config
 from attctl.core.metrics import CHANNELS, METRIC_NAMES
-from attctl.demo import free_udp_port, healthcheck
+from attctl.demo import healthcheck
 
 REPO = Path(__file__).resolve().parents[2]
 PLOTS = ("attitude.png", "errors.png", "torques.png", "rotors.png")
@@ -239,35 +240,65 @@ def test_daemon_dying_mid_flight_fails_the_demo_and_stops_the_sitl(tmp_path: Pat
     assert not leftovers
 
 
-def test_a_sim_port_taken_meanwhile_is_replaced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                capsys: pytest.CaptureFixture) -> None:
-    """The free-port probe races with other programs: the first port handed out is held by a real
-    socket here, so the first SITL cannot bind it; the demo must pick new ports and fly."""
-    import socket
+def test_ports_are_bound_by_the_children_and_reported(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """No port is picked by the demo (the old bind-0-close-and-hand-on probe raced with other programs):
+    the SITL binds an OS-chosen port and reports it on its ready line and the daemon sends to exactly that
+    port; the daemon's own ports are OS-chosen too (its ready line)."""
+    import attctl.demo.orchestration as orch
+    from attctl.demo.cli import main
 
-    import attctl.demo as demo
-
-    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    taken.bind(("127.0.0.1", 0))
-    port = taken.getsockname()[1]
-    real = demo.free_udp_port
-    handed: list[int] = []
-
-    def probe() -> int:
-        handed.append(port if not handed else real())
-        return handed[-1]
-
-    monkeypatch.setattr(demo, "free_udp_port", probe)
+    assert not [name for name in dir(orch) if "free" in name and "port" in name]
     out = tmp_path / "o"
-    try:
-        rc = demo.main(["--duration", "1", "--out", str(out), "--no-plots"])
-    finally:
-        taken.close()
+    rc = main(["--duration", "1", "--out", str(out), "--no-plots"])
     assert rc == 0, capsys.readouterr().err
-    assert handed[0] == port  # the first SITL was given the taken port ...
+    sitl_log = (out / "logs" / "sitl_nftbsc.log").read_text()
     run_log = (out / "logs" / "run_nftbsc.log").read_text()
-    assert "sim udpout:127.0.0.1:" in run_log and f"sim udpout:127.0.0.1:{port}," not in run_log  # ... and replaced
+    sitl_ready = json.loads(procs.READY_RE.search(sitl_log).group(1))
+    run_ready = json.loads(procs.READY_RE.search(run_log).group(1))
+    assert f"sim udpout:127.0.0.1:{sitl_ready['port']}," in run_log
+    assert f"sitl: client 127.0.0.1:{run_ready['sim_local_port']}" in sitl_log
+    assert run_ready["gcs_local_port"] > 0 and run_ready["offboard_local_port"] > 0
     assert json.loads((out / "metrics.json").read_text())["runs"]["nftbsc"]["ticks"] == 1000
+
+
+def test_two_demos_at_once_both_succeed(tmp_path: Path) -> None:
+    """Two demos started together on one machine (each with its own --out) both fly, undisturbed."""
+    outs = [tmp_path / "a", tmp_path / "b"]
+    runs = [start_demo(["--duration", "1", "--out", str(o), "--no-plots"], tmp_path / f"demo{i}.log")
+            for i, o in enumerate(outs)]
+    seen: set[int] = set()
+    try:
+        for p in runs:
+            seen |= watch(p, 150.0)
+        rcs = [p.wait(timeout=10) for p in runs]
+    finally:
+        for p in runs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+        kill_all(seen)
+    logs = [(tmp_path / f"demo{i}.log").read_text(errors="replace") for i in range(2)]
+    assert rcs == [0, 0], logs
+    for o in outs:
+        assert json.loads((o / "metrics.json").read_text())["runs"]["nftbsc"]["ticks"] == 1000
+
+
+def test_an_out_dir_in_use_is_refused(tmp_path: Path) -> None:
+    """A demo whose --out another demo holds (its lock on the directory) stops before starting anything,
+    instead of mixing its records with the other's."""
+    import fcntl
+
+    out = tmp_path / "o"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # what a running demo holds
+        r = subprocess.run([sys.executable, "-m", "attctl", "demo", "--duration", "1", "--out", str(out),
+                            "--no-plots"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    finally:
+        os.close(fd)
+    assert r.returncode == 1 and "another attctl demo is writing to" in r.stderr, r.stderr
+    assert not (out / "logs").exists()
 
 
 def test_child_failing_at_start_up_is_reported_with_its_stderr(tmp_path: Path) -> None:
@@ -344,28 +375,19 @@ def test_dockerfile_passes_hadolint_and_keeps_to_the_contract(tmp_path: Path) ->
 
 
 def test_healthcheck_probes_a_running_daemon_over_mavlink(tmp_path: Path) -> None:
-    port = free_udp_port()
-    assert healthcheck(port, timeout=1.0) == 1  # nothing there
-    argv = [sys.executable, "-m", "attctl", "run", "--duration", "20",
-            "--set", f"links.gcs_local_port={port}", "--set", "links.offboard_local_port=0",
-            "--set", f"links.sim=udpout:127.0.0.1:{free_udp_port()}",
-            "--set", f"links.gcs=udpout:127.0.0.1:{free_udp_port()}",
-            "--set", f"links.offboard=udpout:127.0.0.1:{free_udp_port()}", "--set", "telemetry.enabled=false"]
-    with open(tmp_path / "run.log", "wb") as log:
-        proc = subprocess.Popen(argv, cwd=REPO, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-    try:
+    with procs.ChildGroup(tmp_path) as group:
+        silent = group.udp_socket()  # a bound port where nobody answers
+        assert healthcheck(procs.port_of(silent), timeout=1.0) == 1  # nothing there
+        sinks = [f"udpout:127.0.0.1:{procs.port_of(group.udp_socket())}" for _ in range(3)]
+        d = group.start("run", procs.python_argv("attctl", "run", "--duration", "20", *procs.set_args([
+            "links.gcs_local_port=0", "links.offboard_local_port=0", f"links.sim={sinks[0]}",
+            f"links.gcs={sinks[1]}", f"links.offboard={sinks[2]}", "telemetry.enabled=false"])), cwd=REPO)
+        port = d.wait_ready()["gcs_local_port"]
         ok = 1
         end = time.monotonic() + 30.0
-        while ok != 0 and time.monotonic() < end and proc.poll() is None:
+        while ok != 0 and time.monotonic() < end and d.alive():
             ok = healthcheck(port, timeout=2.0)
-        assert ok == 0, (tmp_path / "run.log").read_text(errors="replace")
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        assert ok == 0, d.text()
 
 
 # ---------------------------------------------------------------------------- configs/ examples

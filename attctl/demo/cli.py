@@ -1,0 +1,147 @@
+"""`attctl demo` command line: arguments, checks before anything starts, the run, the outputs."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.core.laws import LAW_NAMES
+from attctl.demo.orchestration import DemoError, Interrupted, SignalGate, fly
+from attctl.demo.report import metrics_document, plot_flights, summary_table
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="attctl demo",
+        description="The main job: starts `attctl sitl` and `attctl run` on free loopback ports, flies the paper's "
+                    "trajectories (mode TRAJECTORY) over MAVLink, shows live progress, writes plots and "
+                    "metrics.json.")
+    p.add_argument("--duration", type=float, default=20.0, help="sim time to fly per law, s (default 20)")
+    p.add_argument("--law", default="nftbsc", choices=(*LAW_NAMES, "all"),
+                   help="control law, or 'all' for the three one after another (default nftbsc)")
+    p.add_argument("--realtime", action="store_true",
+                   help="SITL in real time and the daemon on its own fixed-rate clock (default: lockstep, "
+                        "as fast as possible)")
+    p.add_argument("--out", default="demo-out", help="output directory (default demo-out/)")
+    p.add_argument("--vehicles", type=int, default=1, help="SITL + daemon pairs flying at once, sysid 1..N")
+    p.add_argument("--telemetry", action="store_true",
+                   help="Zenoh telemetry on (vehicle 1 listens on tcp/127.0.0.1:7447, the others connect to it)")
+    p.add_argument("--gcs", metavar="URL",
+                   help="point vehicle 1's GCS link here, e.g. udpout:127.0.0.1:14550 to watch the demo in "
+                        "QGroundControl (default: a free port nobody listens on)")
+    p.add_argument("-c", "--config", help="controller config YAML for the daemons (gains, airframe)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a daemon config key, e.g. --set controller.k1=3")
+    p.add_argument("--sitl-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a SITL config key, e.g. --sitl-set faults.noise.angle_std=[0.01,0.01,0.01]")
+    p.add_argument("--no-plots", action="store_true", help="write metrics.json only")
+    return p
+
+
+def _check_args(args: argparse.Namespace) -> AttctlConfig:
+    if not (0.5 <= args.duration <= 600.0) or not math.isfinite(args.duration):
+        raise ConfigError(f"--duration: {args.duration:g} out of range [0.5, 600] s")
+    if not (1 <= args.vehicles <= 16):
+        raise ConfigError(f"--vehicles: {args.vehicles} out of range [1, 16]")
+    if args.gcs:
+        from attctl.mavlink_io import parse_connection
+
+        try:
+            ep = parse_connection(args.gcs)
+        except ValueError as exc:
+            raise ConfigError(f"--gcs: {exc}") from exc
+        if ep.host not in ("127.0.0.1", "localhost", "::1"):
+            raise ConfigError(f"--gcs: {args.gcs!r}: the demo talks to loopback only (127.0.0.1)")
+    # The daemon's config as the demo will run it: errors here name the key, before anything starts.
+    cfg = load_config(AttctlConfig, args.config, ["mode=TRAJECTORY", *args.set])
+    if args.sitl_set:
+        for item in args.sitl_set:
+            if "=" not in item:
+                raise ConfigError(f"--sitl-set {item!r}: expected KEY=VALUE")
+    return cfg
+
+
+@contextlib.contextmanager
+def _own_out_dir(out: Path) -> Iterator[bool]:
+    """An exclusive lock on the output directory while this demo writes there (False: another demo has it).
+
+    Demos writing to different directories run side by side; two into one would mix their records."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield True
+        return
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                yield False
+                return
+            # a file system without locks: go on without one
+        yield True
+    finally:
+        os.close(fd)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    cfg = _check_args(args)  # ConfigError → exit 2 (attctl.cli)
+    args.rate_hz = cfg.controller.rate_hz
+    plots = not args.no_plots
+    if plots:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("attctl demo: matplotlib is needed for the plots: pip install 'attctl[plot]' "
+                  "(or run with --no-plots)", file=sys.stderr)
+            return 1
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"attctl demo: cannot create --out {out}: {exc}", file=sys.stderr)
+        return 1
+    with _own_out_dir(out) as owned:
+        if not owned:
+            print(f"attctl demo: another attctl demo is writing to {out}; give this one another --out",
+                  file=sys.stderr)
+            return 1
+        return _run(args, cfg, out, plots)
+
+
+def _run(args: argparse.Namespace, cfg: AttctlConfig, out: Path, plots: bool) -> int:
+    laws = list(LAW_NAMES) if args.law == "all" else [args.law]
+    per_sim_s = 1.0 if args.realtime else 10.0  # generous wall seconds per sim second (lockstep is faster)
+    wall_limit = 60.0 + args.duration * per_sim_s * max(1.0, args.vehicles / 2)
+    t_start = time.monotonic()
+    with SignalGate.installed():
+        try:
+            flights = [fly(args, law, out, wall_limit) for law in laws]
+        except Interrupted as exc:
+            print(f"\nattctl demo: interrupted ({exc}): SITL and daemon stopped", file=sys.stderr)
+            return 130
+        except DemoError as exc:
+            print(f"\nattctl demo: {exc}", file=sys.stderr)
+            return exc.code
+    wall_total = time.monotonic() - t_start
+
+    doc = metrics_document(flights, 1.0 / args.rate_hz, args.duration, args.realtime)
+    doc["wall_s"] = wall_total
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
+    files = [out / "metrics.json"]
+    if plots:
+        files += plot_flights(flights, out, cfg.airframe.rotor_speed_max)
+    print(summary_table(doc))
+    print("wrote " + ", ".join(str(f) for f in files) + f" (state records and logs in {out})")
+    return 0

@@ -1,0 +1,75 @@
+"""The container health check (the Dockerfile's HEALTHCHECK): `python -c "from attctl.demo.health import
+healthcheck; ..."`. Light on purpose: no numpy, no child processes."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import socket
+import time
+from pathlib import Path
+
+from attctl.config import AttctlConfig, ConfigError, load_config
+
+
+def _pid1_argv() -> list[str]:
+    try:
+        raw = Path("/proc/1/cmdline").read_bytes()
+    except OSError:
+        return []
+    return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
+
+
+def _daemon_gcs_port() -> int | None:
+    """PID 1's GCS local port when PID 1 is `attctl run` (from its -c and --set arguments); None when PID 1
+    is something else, -1 when its configuration does not load."""
+    argv = _pid1_argv()
+    if "run" not in argv:
+        return None
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("-c", "--config")
+    p.add_argument("--set", action="append", default=[])
+    known, _ = p.parse_known_args(argv[argv.index("run") + 1:])
+    try:
+        return load_config(AttctlConfig, known.config, known.set).links.gcs_local_port
+    except ConfigError:
+        return -1
+
+
+def healthcheck(port: int | None = None, timeout: float = 3.0) -> int:
+    """The Dockerfile's HEALTHCHECK: 0 healthy, 1 not.
+
+    When the container runs the daemon (`attctl run` as PID 1, or `port` given), send a MAVLink
+    HEARTBEAT to its GCS link's local UDP port on 127.0.0.1 (`links.gcs_local_port`, default
+    18570, from PID 1's `-c FILE` and `--set` arguments) and wait up to `timeout` s for the daemon's
+    HEARTBEAT (it answers whoever talks to it, 1 Hz). Any other command (demo, sitl): healthy while
+    it runs."""
+    if port is None:
+        port = _daemon_gcs_port()
+        if port is None:
+            return 0
+        if port < 0:
+            return 1
+        if port == 0:
+            return 0  # an ephemeral port cannot be probed
+    from attctl.mavlink_io import MAV, MavCodec
+
+    codec = MavCodec(255, 190)
+    hb = codec.encode("heartbeat", MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE)
+    deadline = time.monotonic() + timeout
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))  # our own reply address, kept for the whole probe
+        next_send = 0.0
+        while (now := time.monotonic()) < deadline:
+            if now >= next_send:
+                with contextlib.suppress(OSError):
+                    s.sendto(hb, ("127.0.0.1", port))
+                next_send = now + 0.5
+            s.settimeout(max(0.01, min(deadline, next_send) - now))
+            try:
+                data, _ = s.recvfrom(4096)
+            except (TimeoutError, OSError):
+                continue
+            if any(m.get_type() == "HEARTBEAT" for m in codec.decode(data)):
+                return 0
+    return 1

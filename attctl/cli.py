@@ -21,8 +21,8 @@ DELEGATED = {
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
     "telemetry": ("attctl.telemetry", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
-    "demo": ("attctl.demo", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
-    "bench": ("sitl.bench", "performance figures"),
+    "demo": ("attctl.demo.cli", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
+    "bench": ("attctl.bench.cli", "performance figures"),
 }
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl import bench
+from attctl.bench import cli, measure, report
+from attctl.bench.closed_loop import STOP_MARK, daemon_stats, server_available
 
 ROOT = Path(__file__).resolve().parents[2]
 SPREAD_KEYS = {"median", "p99", "max"}
@@ -32,33 +33,33 @@ def _check_spread(d, what: str) -> None:
 
 
 def test_spread_of_samples() -> None:
-    s = bench.spread(list(range(1, 101)))
+    s = measure.spread(list(range(1, 101)))
     assert s == {"median": 50.5, "p99": pytest.approx(99.01), "max": 100.0}
-    assert bench.spread([]) is None
-    assert bench.spread([1.0, float("nan")]) is None  # never a NaN in the JSON
+    assert measure.spread([]) is None
+    assert measure.spread([1.0, float("nan")]) is None  # never a NaN in the JSON
 
 
 def test_daemon_stats_line_is_parsed() -> None:
     err = ("[attctl 01:02:03] Armed (auto_arm)\n[attctl 01:02:04] stopped: rotors commanded to zero; "
            '{"ticks": 12, "overruns": 1, "lateness_us": {"p50": 3.0, "p99": 9.0, "max": 11.0}}\n')
-    assert bench._daemon_stats(err) == {"ticks": 12, "overruns": 1,
+    assert daemon_stats(err) == {"ticks": 12, "overruns": 1,
                                         "lateness_us": {"p50": 3.0, "p99": 9.0, "max": 11.0}}
-    assert bench._daemon_stats("no such line\n") is None
-    assert bench._daemon_stats(bench.STOP_MARK + "{not json\n") is None
+    assert daemon_stats("no such line\n") is None
+    assert daemon_stats(STOP_MARK + "{not json\n") is None
 
 
 def test_table_renders_missing_figures() -> None:
-    doc = {"law_step_us": {law: None for law in bench.LAWS}, "allocation_us": None, "tick_us": None,
+    doc = {"law_step_us": {law: None for law in measure.LAWS}, "allocation_us": None, "tick_us": None,
            "lockstep": None, "realtime": {"250": None, "500": None, "1000": None}, "telemetry_us_per_tick": None,
            "offline_runs_per_s": None, "montecarlo_runs_per_s": None, "baseline": {},
            "meta": {"quick": True, "errors": ["closed loop: sitl/server.py is not there"]}}
-    text = bench.render_table(doc)
+    text = report.render_table(doc)
     assert "law step NFTBSC" in text and "1000 Hz" in text
     assert "not measured: closed loop" in text
 
 
 def test_json_into_missing_directory_is_a_usage_error(tmp_path: Path) -> None:
-    assert bench.main(["--json", str(tmp_path / "nope" / "b.json"), "--quick"]) == 2
+    assert cli.main(["--json", str(tmp_path / "nope" / "b.json"), "--quick"]) == 2
 
 
 @pytest.mark.slow
@@ -66,7 +67,7 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "attctl", "bench", "--quick", "--json", str(out)], cwd=ROOT,
                           capture_output=True, text=True, timeout=240, stdin=subprocess.DEVNULL)
-    closed_loop = bench.server_available()
+    closed_loop = server_available()
     assert out.exists(), proc.stderr[-2000:]
     doc = json.loads(out.read_text())
     assert set(doc) == TOP_KEYS | {"meta"}, set(doc) ^ TOP_KEYS
@@ -75,8 +76,8 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
         assert proc.returncode == 0, (errors, proc.stderr[-2000:])
         assert errors == []
 
-    assert set(doc["law_step_us"]) == set(bench.LAWS)
-    for law in bench.LAWS:
+    assert set(doc["law_step_us"]) == set(measure.LAWS)
+    for law in measure.LAWS:
         _check_spread(doc["law_step_us"][law], f"law_step_us.{law}")
         _check_spread(doc["baseline"]["law_step_us"][law], f"baseline.law_step_us.{law}")
         assert _finite(doc["baseline"]["ratio"][f"law_{law}"])

@@ -1,0 +1,160 @@
+"""`attctl bench [--json FILE] [--quick]`: performance figures, measured the same way every time.
+
+Figures (µs unless said; each `{median, p99, max}` over repeated runs unless said):
+- law_step_us      one control-law step per law, the scalar form (attctl.core.laws.ScalarBacksteppingLaw);
+- allocation_us    one eq. (4) allocation with desaturation (ScalarMixer);
+- tick_us          the tick's compute: reference filter + law + allocation + HIL_ACTUATOR_CONTROLS encoding
+                   (attctl.mavlink_io.MavCodec.encode), on the fast path;
+- baseline         the same three on the vectorised numpy core called once per tick (BacksteppingLaw.step,
+                   Mixer.allocate, SetpointFilter.update: the straightforward numpy-per-call implementation,
+                   what the daemon's tick calls unless it is wired to the fast path), their ratios
+                   (vectorised / scalar), and Daemon.tick itself as it stands;
+- telemetry_us_per_tick   Telemetry.publish_state per call (state_hz = 0: every call enqueues), a number;
+- offline_runs_per_s      paper runs (one law, 10 s at 1 ms, sitl.experiments.simulate_paper) per second,
+                          timed on shorter runs (cost is linear in the number of steps), a number;
+- montecarlo_runs_per_s   sitl.montecarlo.run_study on one worker (NFTBSC, default draws), as runs of the
+                          study's 10 s horizon per second; null when sitl.montecarlo is not there;
+- lockstep         daemon + SITL over UDP on loopback, lockstep at sim.speed=max, 1 kHz control:
+                   ticks per wall second and × real time (state-record rows per wall second / 1000);
+- realtime         the daemon's own fixed-rate loop at 250 / 500 / 1000 Hz against the SITL in real-time
+                   mode: lateness p50/p99/max (the daemon's final stats line; its window is its last 4096
+                   ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime).
+
+The closed-loop parts start `python -m attctl sitl` and `python -m attctl run` as child processes
+(attctl.procs: the SITL binds an OS-chosen loopback port and reports it, the daemon's links send to
+sockets held by the bench) and always stop them (SIGTERM, then SIGKILL) before returning. `--quick` keeps the whole
+run under about a minute. Exit code 0 when every figure was measured, 1 when one could not be (it is then
+null in the JSON and the reason is printed and listed under meta.errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from attctl.bench.closed_loop import lockstep_figures, realtime_figures, server_available
+from attctl.bench.measure import LAWS, RATES, timer_overhead_us
+from attctl.bench.micro import (
+    daemon_tick_figure,
+    micro_figures,
+    montecarlo_runs_per_s,
+    offline_runs_per_s,
+    telemetry_us_per_tick,
+)
+from attctl.bench.report import render_table
+
+# Repetitions: (samples per micro figure, offline repeats, offline run length s, lockstep runs, lockstep s,
+# real-time s per rate, telemetry samples)
+PROFILES = {
+    "quick": {"micro": 3000, "offline_reps": 3, "offline_s": 0.5, "lockstep_runs": 1, "lockstep_s": 5.0,
+              "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0},
+    "full": {"micro": 30000, "offline_reps": 5, "offline_s": 2.0, "lockstep_runs": 3, "lockstep_s": 10.0,
+             "realtime_s": 20.0, "telemetry": 20000, "daemon_ticks": 10000, "mc_runs": 2500,
+             "mc_s": 10.0},
+}
+
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="attctl bench", description="attctl performance figures.")
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter runs (under ~60 s)")
+    return p
+
+
+def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
+    """Measure everything; figures that cannot be measured are null and listed in meta.errors."""
+    prof = PROFILES["quick" if quick else "full"]
+    errors: list[str] = []
+    meta: dict[str, Any] = {"quick": quick, "cpus": os.cpu_count(), "python": platform.python_version(),
+                            "numpy": np.__version__, "platform": platform.platform(),
+                            "loadavg": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+                            "timer_overhead_us": timer_overhead_us()}
+
+    def attempt(what: str, fn: Callable[[], Any]) -> Any:
+        log(f"bench: {what} ...")
+        t0 = time.perf_counter()
+        try:
+            return fn()
+        except Exception as exc:  # report, keep measuring the rest
+            errors.append(f"{what}: {type(exc).__name__}: {exc}")
+            log(f"bench: {what} FAILED: {exc}")
+            return None
+        finally:
+            log(f"bench: {what} done in {time.perf_counter() - t0:.1f} s")
+
+    micro = attempt("law / allocation / tick micro-benchmarks", lambda: micro_figures(prof["micro"])) or {}
+    baseline = micro.get("baseline") or {}
+    meta["encode_us"] = micro.get("encode_us")
+    baseline["daemon_tick_us"] = attempt("Daemon.tick", lambda: daemon_tick_figure(prof["daemon_ticks"]))
+    tel = attempt("telemetry", lambda: telemetry_us_per_tick(prof["telemetry"]))
+    tel_us, tel_meta = tel if tel is not None else (None, {})
+    if tel_us is None and tel_meta.get("error"):
+        errors.append(f"telemetry: {tel_meta['error']}")
+    meta["telemetry"] = tel_meta
+    offline = attempt("offline paper runs", lambda: offline_runs_per_s(prof["offline_reps"], prof["offline_s"]))
+    mc, mc_note = attempt("Monte Carlo", lambda: montecarlo_runs_per_s(prof["mc_runs"], prof["mc_s"])) or (
+        None, "failed (see errors)")
+    meta["montecarlo"] = mc_note
+
+    lockstep = None
+    realtime: dict[str, Any] = {str(r): None for r in RATES}
+    meta["realtime_compute_us"] = {}
+    if server_available():
+        lockstep = attempt("lockstep closed loop",
+                           lambda: lockstep_figures(prof["lockstep_runs"], prof["lockstep_s"]))
+        for hz in RATES:
+            rt = attempt(f"real-time loop {hz} Hz", lambda hz=hz: realtime_figures(hz, prof["realtime_s"]))
+            if rt is not None:
+                meta["realtime_compute_us"][str(hz)] = rt.pop("compute_us")
+                meta.setdefault("realtime_counters", {})[str(hz)] = rt.pop("counters")
+                meta.setdefault("realtime_ticks", {})[str(hz)] = rt.pop("ticks")
+            realtime[str(hz)] = rt
+    else:
+        errors.append("closed loop: sitl/server.py is not there (sitl.server not importable)")
+    meta["errors"] = errors
+    meta["profile"] = prof
+    return {
+        "law_step_us": micro.get("law_step_us") or {law: None for law in LAWS},
+        "allocation_us": micro.get("allocation_us"),
+        "tick_us": micro.get("tick_us"),
+        "lockstep": lockstep,
+        "realtime": realtime,
+        "telemetry_us_per_tick": tel_us,
+        "offline_runs_per_s": offline,
+        "montecarlo_runs_per_s": mc,
+        "baseline": baseline,
+        "meta": meta,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.json:
+        parent = Path(args.json).resolve().parent
+        if not parent.is_dir():
+            print(f"attctl bench: --json: directory {parent} does not exist", file=sys.stderr)
+            return 2
+    t0 = time.perf_counter()
+    doc = run_bench(args.quick, lambda s: print(s, file=sys.stderr, flush=True))
+    doc["meta"]["wall_s"] = time.perf_counter() - t0
+    doc["meta"]["loadavg_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(render_table(doc))
+    print(f"\n(wall {doc['meta']['wall_s']:.1f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        print(f"wrote {args.json}")
+    return 1 if doc["meta"]["errors"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

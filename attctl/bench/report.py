@@ -1,0 +1,77 @@
+"""The bench figures as a readable text table."""
+
+from __future__ import annotations
+
+from attctl.bench.measure import LAWS, RATES
+
+
+def _f(d: dict | None, key: str = "median", fmt: str = "{:.1f}") -> str:
+    if not d or d.get(key) is None:
+        return "—"
+    return fmt.format(d[key])
+
+
+def _row3(d: dict | None, fmt: str = "{:.2f}") -> str:
+    return f"{_f(d, 'median', fmt):>9} {_f(d, 'p99', fmt):>9} {_f(d, 'max', fmt):>9}"
+
+
+def render_table(doc: dict) -> str:
+    """The figures as a readable text table."""
+    b = doc.get("baseline") or {}
+    meta = doc.get("meta", {})
+    out = [f"attctl bench ({'quick' if meta.get('quick') else 'full'}) — {meta.get('cpus')} CPUs, "
+           f"Python {meta.get('python')}, numpy {meta.get('numpy')}, load {meta.get('loadavg')}",
+           "",
+           f"{'per call (µs)':34} {'median':>9} {'p99':>9} {'max':>9} | {'numpy median':>12} {'ratio':>6}"]
+
+    def line(label: str, fast: dict | None, base: dict | None, ratio: float | None) -> None:
+        r = "—" if ratio is None else f"{ratio:.1f}×"
+        out.append(f"{label:34} {_row3(fast)} | {_f(base, 'median', '{:.2f}'):>12} {r:>6}")
+
+    ratio = b.get("ratio", {})
+    for law in LAWS:
+        line(f"law step {law.upper()} (scalar)", (doc.get("law_step_us") or {}).get(law),
+             (b.get("law_step_us") or {}).get(law), ratio.get(f"law_{law}"))
+    line("allocation eq. 4 (scalar)", doc.get("allocation_us"), b.get("allocation_us"), ratio.get("allocation"))
+    line("tick: filter+law+alloc+encode", doc.get("tick_us"), b.get("tick_us"), ratio.get("tick"))
+    line("  of which encode", meta.get("encode_us"), None, None)
+    line("Daemon.tick as wired now", b.get("daemon_tick_us"), None, None)
+    tel = doc.get("telemetry_us_per_tick")
+    tmeta = meta.get("telemetry", {})
+    out.append(f"{'telemetry publish_state (caller)':34} {_row3(tmeta.get('publish_state_us'))} | "
+               f"CPU incl. publisher thread {tmeta.get('cpu_us_per_sample', float('nan')):.1f} µs/sample"
+               if tel is not None else f"{'telemetry publish_state':34} {'—':>9}")
+    out.append("")
+    off = doc.get("offline_runs_per_s")
+    mc = doc.get("montecarlo_runs_per_s")
+    out.append(f"offline paper runs/s (1 law, 10 s @ 1 ms): {'—' if off is None else f'{off:.2f}'}")
+    out.append(f"Monte Carlo runs/s: {'—' if mc is None else f'{mc:.2f}'}  ({meta.get('montecarlo', '')})")
+    ls = doc.get("lockstep")
+    if ls:
+        out.append(f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "
+                   f"{ls['realtime_factor_1khz']:.2f}× real time")
+    else:
+        out.append("lockstep daemon+SITL over UDP @ 1 kHz: —")
+    out.append("")
+    out.append(f"{'real-time loop':16} {'late p50':>9} {'p99':>9} {'max µs':>9} {'overruns/min':>13} {'CPU %':>7} "
+               f"{'compute p50/p99 µs':>19}")
+    for hz in (str(r) for r in RATES):
+        rt = (doc.get("realtime") or {}).get(hz)
+        if not rt:
+            out.append(f"{hz + ' Hz':16} {'—':>9}")
+            continue
+        cpu = rt.get("cpu_percent")
+        comp = meta.get("realtime_compute_us", {}).get(hz) or {}
+        cs = ("—" if comp.get("median") is None else f"{comp['median']:.0f}/{comp['p99']:.0f}")
+        out.append(f"{hz + ' Hz':16} {_row3(rt['lateness_us'], '{:.0f}')} {rt['overruns_per_min']:>13.1f} "
+                   f"{'—' if cpu is None else f'{cpu:.1f}':>7} {cs:>19}")
+    for hz, counters in (meta.get("realtime_counters") or {}).items():
+        if counters:
+            out.append(f"  {hz} Hz daemon counters: " + ", ".join(f"{k}={v}" for k, v in counters.items())
+                       + ("  (states refused: the vehicle left the valid range, figures are of a loop in failsafe)"
+                          if counters.get("state_rejected") else ""))
+    out.append(f"load average at start {meta.get('loadavg')}, at end {meta.get('loadavg_end', '—')}")
+    if meta.get("errors"):
+        out.append("")
+        out += [f"not measured: {e}" for e in meta["errors"]]
+    return "\n".join(out)

@@ -1,7 +1,8 @@
 """Fly an attitude step through attctl with MAVSDK-Python (the gRPC wrapper, `pip install "mavsdk<4"`).
 
 Start `attctl sitl` and `attctl run` first; the daemon sends to offboard apps on udp 14540.
-Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540]
+Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540] [GRPC_PORT | HOST:GRPC_PORT]
+(the gRPC port for the mavsdk_server this script starts, default 50051; or HOST:PORT of one already running)
 """
 
 import asyncio
@@ -12,7 +13,8 @@ from mavsdk.offboard import Attitude
 
 
 async def main(address: str) -> None:
-    drone = System(port=50051 if len(sys.argv) < 3 else int(sys.argv[2]))  # mavsdk_server's gRPC port
+    host, _, port = (sys.argv[2] if len(sys.argv) > 2 else "50051").rpartition(":")  # mavsdk_server's gRPC port
+    drone = System(mavsdk_server_address=host or None, port=int(port))
     await drone.connect(system_address=address)
     async for state in drone.core.connection_state():
         if state.is_connected:

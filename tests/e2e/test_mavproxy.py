@@ -6,35 +6,30 @@ Installed by `make test` with `pip install --no-deps MAVProxy` (its GUI stack is
 from __future__ import annotations
 
 import shutil
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
-from daemon_harness import PY, free_udp_port, start_daemon, start_sitl  # noqa: E402
+from testkit import PY, Harness
 
 pexpect = pytest.importorskip("pexpect")
 MAVPROXY = Path(PY).parent / "mavproxy.py"
 
 
 @pytest.fixture()
-def vehicle(tmp_path: Path):
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD")
-    try:
-        yield gcs_port, d
-    finally:
-        d.close()
-        sitl.close()
+def vehicle(harness: Harness):
+    """(the daemon's local GCS port, the daemon): MAVProxy talks to that port and the daemon answers it."""
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None, "mode=HOLD")
+    yield d.ready["gcs_local_port"], d
 
 
 def _spawn(tmp_path: Path, port: int):
     if not MAVPROXY.exists() and shutil.which("mavproxy.py") is None:
         pytest.fail("MAVProxy is not installed: `make test` installs it (pip install --no-deps MAVProxy)")
     exe = str(MAVPROXY) if MAVPROXY.exists() else "mavproxy.py"
-    c = pexpect.spawn(exe, [f"--master=udpin:127.0.0.1:{port}", "--default-modules=param,mode,arm,link"],
+    # udpout: MAVProxy speaks first (its heartbeat) and the daemon answers whoever talks to it, so no port
+    # has to be chosen for MAVProxy to listen on
+    c = pexpect.spawn(exe, [f"--master=udpout:127.0.0.1:{port}", "--default-modules=param,mode,arm,link"],
                       encoding="utf-8", timeout=20, cwd=str(tmp_path), env={"PATH": str(Path(PY).parent),
                                                                               "HOME": str(tmp_path)})
     c.logfile_read = open(tmp_path / "mavproxy.out", "w")  # noqa: SIM115

@@ -4,26 +4,39 @@ connect, telemetry, parameters, arm, offboard attitude start/stop, disarm."""
 from __future__ import annotations
 
 import asyncio
-import sys
+import re
 import warnings
 from pathlib import Path
 
 import pytest
+from testkit import Harness
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
-from daemon_harness import free_tcp_port, free_udp_port, start_daemon, start_sitl  # noqa: E402
+from attctl import procs
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", FutureWarning)
     mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk import System  # noqa: E402
-    from mavsdk.offboard import Attitude  # noqa: E402
+    from mavsdk import System
+    from mavsdk.offboard import Attitude
+
+MAVSDK_SERVER = Path(mavsdk.__file__).parent / "bin" / "mavsdk_server"
+GRPC_PORT = re.compile(r"Server set to listen on [\d.]+:(\d+)")
 
 
-async def _session(port: int, grpc_port: int) -> dict:
+def _mavsdk_server(harness: Harness, d: procs.Child) -> int:
+    """The bundled mavsdk_server talking to the daemon's offboard port (udpout: it speaks first and the daemon
+    answers whoever talks to it), its gRPC server on an OS-chosen port: the port it reports."""
+    srv = harness.group.start("mavsdk_server", [str(MAVSDK_SERVER), "-p", "0",
+                                                f"udpout://127.0.0.1:{d.ready['offboard_local_port']}"])
+    m = srv.wait_for(GRPC_PORT, 60)
+    assert m is not None, srv.text()[-2000:]
+    return int(m.group(1))
+
+
+async def _session(grpc_port: int) -> dict:
     out: dict = {}
-    drone = System(port=grpc_port)
-    await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
+    drone = System(mavsdk_server_address="127.0.0.1", port=grpc_port)
+    await drone.connect()
     async for st in drone.core.connection_state():
         if st.is_connected:
             break
@@ -58,12 +71,11 @@ async def _session(port: int, grpc_port: int) -> dict:
     return out
 
 
-def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
-    sim_port, off_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
+def test_mavsdk_offboard_attitude(tmp_path: Path, harness: Harness) -> None:
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None)
     try:
-        out = asyncio.run(asyncio.wait_for(_session(off_port, free_tcp_port()), 90))
+        out = asyncio.run(asyncio.wait_for(_session(_mavsdk_server(harness, d)), 90))
     finally:
         d.close()
         sitl.close()
@@ -76,18 +88,20 @@ def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
     assert "Mode OFFBOARD (command)" in log and "Mode HOLD (command)" in log
 
 
-def test_readme_mavsdk_example_runs(tmp_path: Path) -> None:
-    """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon."""
+def test_readme_mavsdk_example_runs(tmp_path: Path, harness: Harness) -> None:
+    """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon (here through a
+    mavsdk_server started by the test, so that its gRPC port is one it bound and reported)."""
     import subprocess
 
-    from daemon_harness import PY, ROOT
+    from testkit import PY, ROOT
 
-    sim_port, off_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None)
     try:
-        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"), f"udpin://127.0.0.1:{off_port}",
-                              str(free_tcp_port())], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        grpc = _mavsdk_server(harness, d)
+        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"),
+                              f"udpout://127.0.0.1:{d.ready['offboard_local_port']}", f"127.0.0.1:{grpc}"],
+                             capture_output=True, text=True, timeout=120, cwd=ROOT)
     finally:
         d.close()
         sitl.close()

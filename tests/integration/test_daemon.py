@@ -9,32 +9,16 @@ import math
 import re
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from testkit import PY, ROOT, Harness, final_stats, latest, main_mode, read_state, recv, wait_sim_time
 
-sys.path.insert(0, str(Path(__file__).parent))
-from daemon_harness import (  # noqa: E402
-    PY,
-    ROOT,
-    final_stats,
-    free_udp_port,
-    gcs,
-    latest,
-    main_mode,
-    read_state,
-    recv,
-    start_daemon,
-    start_sitl,
-    wait_sim_time,
-)
-
-from attctl.config import AttctlConfig  # noqa: E402
-from attctl.core.metrics import metrics_from_arrays  # noqa: E402
-from sitl.experiments import simulate_paper  # noqa: E402
+from attctl.config import AttctlConfig
+from attctl.core.metrics import metrics_from_arrays
+from sitl.experiments import simulate_paper
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
@@ -51,18 +35,17 @@ def _z1_u(cols: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @pytest.mark.parametrize("law", ["nftbsc", "cbsc"])
-def test_lockstep_trajectory_matches_offline(tmp_path: Path, law: str) -> None:
+def test_lockstep_trajectory_matches_offline(tmp_path: Path, harness: Harness, law: str) -> None:
     """Daemon + SITL in lockstep flying TRAJECTORY track as the offline run does."""
     duration = 5.0
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=max", f"sim.duration={duration}")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=TRAJECTORY", "safety.auto_arm=true",
-                     f"controller.law={law}", f"record.state_file={state}")
+    sitl = harness.sitl("sim.speed=max", f"sim.duration={duration}")
+    d = harness.daemon(sitl, None, "mode=TRAJECTORY", "safety.auto_arm=true",
+                       f"controller.law={law}", f"record.state_file={state}")
     try:
-        sitl.p.wait(60)
-        time.sleep(0.3)
-        assert d.interrupt() == 0, d.text()
+        assert sitl.wait(60) == 0, sitl.text()[-1000:]
+        assert wait_sim_time(state, duration - 1.5e-3, 10)  # the daemon ticked the last state
+        assert d.stop() == 0, d.text()
         stats = final_stats(d.text())
         assert stats["ticks"] >= duration * 1000
         cols = read_state(state)
@@ -97,13 +80,12 @@ def _q_roll(phi: float) -> list[float]:
     return [math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0]
 
 
-def test_gcs_session(tmp_path: Path) -> None:
+def test_gcs_session(tmp_path: Path, harness: Harness) -> None:
     """Heartbeat, parameters, arming, OFFBOARD step, setpoint loss → HOLD → recovery, commands."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", f"record.state_file={state}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", f"record.state_file={state}")
     try:
         hb = recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 3)  # STANDBY: vehicle state flowing
         assert hb is not None and hb.type == 2 and hb.autopilot == 0
@@ -216,7 +198,7 @@ def test_gcs_session(tmp_path: Path) -> None:
         ack = recv(m, "COMMAND_ACK", 3, lambda a: a.command == MAV_CMD_COMPONENT_ARM_DISARM)
         assert ack is not None and ack.result == 0
         assert recv(m, "HEARTBEAT", 3, lambda h: not h.base_mode & ARMED) is not None
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         cols = read_state(state)
         for k in ("w1", "w2", "w3", "w4"):
             assert all(0.0 <= w <= 400.0 for w in cols[k])
@@ -228,16 +210,15 @@ def test_gcs_session(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_gain_change_changes_response(tmp_path: Path) -> None:
+def test_gain_change_changes_response(tmp_path: Path, harness: Harness) -> None:
     """ATC_K1/ATC_K2 set over MAVLink take effect without a restart: under a constant disturbance
     torque δ the CBSC equilibrium error is z1 = δ/J / (1 + k1 k2), so k = 2 → 0.5 quadruples it."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=max", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]",
-                      "faults.torque.kind=constant", "faults.torque.magnitude=[0.001,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true", "controller.law=cbsc",
-                     f"record.state_file={state}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=max", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]",
+                        "faults.torque.kind=constant", "faults.torque.magnitude=[0.001,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true", "controller.law=cbsc",
+                       f"record.state_file={state}")
     try:
         assert m.wait_heartbeat(timeout=10)
         assert wait_sim_time(state, 3.0)
@@ -249,7 +230,7 @@ def test_gain_change_changes_response(tmp_path: Path) -> None:
         mt = re.search(r"parameter ATC_K2 set at t=([\d.]+) s", d.text())
         assert mt, d.text()[-1500:]
         assert wait_sim_time(state, float(mt.group(1)) + 8.0)
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         cols = read_state(state)
         t, z1, _ = _z1_u(cols)
         t_change = float(mt.group(1))
@@ -265,12 +246,11 @@ def test_gain_change_changes_response(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_sitl_restart_state_loss_failsafe(tmp_path: Path) -> None:
+def test_sitl_restart_state_loss_failsafe(tmp_path: Path, harness: Harness) -> None:
     """Killing the SITL → CRITICAL, rotors idle; restarting it → recovery without a daemon restart."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true")
     sitl2 = None
     try:
         assert recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 4) is not None  # ACTIVE
@@ -278,13 +258,14 @@ def test_sitl_restart_state_loss_failsafe(tmp_path: Path) -> None:
         hb = recv(m, "HEARTBEAT", 5, lambda h: h.system_status == 5)  # CRITICAL
         assert hb is not None
         assert recv(m, "STATUSTEXT", 3, lambda s: "FAILSAFE" in s.text) is not None or "FAILSAFE" in d.text()
-        sitl2 = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]",
-                           "initial.rates=[0,0,0]", name="sitl2")
+        # the same port again: the daemon sends there (the one port a test reuses, freed by the kill)
+        sitl2 = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]",
+                             name="sitl2", port=sitl.ready["port"])
         hb = recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 4)
         assert hb is not None, d.text()[-2000:]
         assert "Failsafe cleared" in d.text()
         assert d.alive()
-        assert d.interrupt() == 0
+        assert d.stop() == 0
     finally:
         m.close()
         d.close()
@@ -293,14 +274,13 @@ def test_sitl_restart_state_loss_failsafe(tmp_path: Path) -> None:
             sitl2.close()
 
 
-def test_bad_input_refused_loop_unaffected(tmp_path: Path) -> None:
+def test_bad_input_refused_loop_unaffected(tmp_path: Path, harness: Harness) -> None:
     """Malformed datagrams, NaN/Inf, non-unit quaternions, unknown params, out-of-range values."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true",
-                     f"record.state_file={state}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true",
+                       f"record.state_file={state}")
     try:
         assert recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 4) is not None
         daemon_addr = next(iter(m.clients))  # where the daemon's GCS link sends from
@@ -327,7 +307,7 @@ def test_bad_input_refused_loop_unaffected(tmp_path: Path) -> None:
         m.mav.param_request_read_send(1, 1, b"ATC_LAW", -1)
         p = recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_LAW")
         assert p is not None and p.param_value == 2.0
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         stats = final_stats(d.text())
         c = stats["counters"]
         assert c.get("setpoint_rejected", 0) >= 7, c
@@ -341,7 +321,7 @@ def test_bad_input_refused_loop_unaffected(tmp_path: Path) -> None:
             assert all(math.isfinite(v) for v in cols[k])
         assert max(abs(v) for v in cols["roll"][-100:]) < 0.05  # kept level (HOLD) throughout
         raw.close()
-        assert sitl.interrupt() == 0
+        assert sitl.stop() == 0
         sitl_text = sitl.text()
         assert "nonfinite_controls=0" in sitl_text and "out_of_range_controls=0" in sitl_text, sitl_text[-800:]
     finally:
@@ -350,15 +330,14 @@ def test_bad_input_refused_loop_unaffected(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_signing(tmp_path: Path) -> None:
+def test_signing(tmp_path: Path, harness: Harness) -> None:
     """With a key, unsigned/wrongly-signed writes are refused; correctly signed ones accepted; telemetry flows."""
     key = bytes(range(32))
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(key)
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0")
-    d = start_daemon(tmp_path, sim_port, gcs_port, f"signing.key_file={key_file}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, f"signing.key_file={key_file}")
     try:
         assert m.wait_heartbeat(timeout=10)
         m.mav.param_set_send(1, 1, b"ATC_K1", 5.0, 9)  # unsigned
@@ -374,7 +353,7 @@ def test_signing(tmp_path: Path) -> None:
         p = recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 4.0)
         assert p is not None
         assert recv(m, "ATTITUDE", 2) is not None
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         c = final_stats(d.text())["counters"]
         assert c.get("unsigned_refused", 0) >= 1 and c.get("bad_signature_refused", 0) >= 1, c
     finally:
@@ -384,14 +363,13 @@ def test_signing(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("spin_us", [0, 300])
-def test_realtime_mode(tmp_path: Path, spin_us: int) -> None:
+def test_realtime_mode(tmp_path: Path, harness: Harness, spin_us: int) -> None:
     """Real-time loop at 250 Hz against the real-time SITL: ticks at the rate, loop statistics reported."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "controller.lockstep=false", "controller.rate_hz=250",
-                     f"controller.spin_us={spin_us}", "mode=HOLD", "safety.auto_arm=true", extra=["--duration", "3"])
+    sitl = harness.sitl("sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None, "controller.lockstep=false", "controller.rate_hz=250",
+                       f"controller.spin_us={spin_us}", "mode=HOLD", "safety.auto_arm=true", extra=["--duration", "3"])
     try:
-        assert d.p.wait(20) == 0, d.text()
+        assert d.wait(20) == 0, d.text()
         stats = final_stats(d.text())
         assert 600 <= stats["ticks"] + stats["overruns"] <= 800, stats
         assert stats["lateness_us"]["p50"] >= 0
@@ -401,12 +379,11 @@ def test_realtime_mode(tmp_path: Path, spin_us: int) -> None:
         sitl.close()
 
 
-def test_step_mismatch_detected(tmp_path: Path) -> None:
+def test_step_mismatch_detected(tmp_path: Path, harness: Harness) -> None:
     """A SITL stepping 2 ms against a 1 kHz controller is reported and not flown."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=max", "sim.dt=0.002")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=TRAJECTORY", "safety.auto_arm=true")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=max", "sim.dt=0.002")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=TRAJECTORY", "safety.auto_arm=true")
     try:
         assert recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 5) is not None
         assert d.wait_for("Sim step 2000 us != control period 1000 us", 5), d.text()
@@ -416,15 +393,14 @@ def test_step_mismatch_detected(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_tlog_readable_by_mavlogdump(tmp_path: Path) -> None:
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
+def test_tlog_readable_by_mavlogdump(tmp_path: Path, harness: Harness) -> None:
     tlog = tmp_path / "flight.tlog"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=max", "sim.duration=1")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=TRAJECTORY", "safety.auto_arm=true",
-                     extra=["--tlog", str(tlog)])
+    sitl = harness.sitl("sim.speed=max", "sim.duration=1")
+    d = harness.daemon(sitl, None, "mode=TRAJECTORY", "safety.auto_arm=true",
+                       extra=["--tlog", str(tlog)])
     try:
-        sitl.p.wait(30)
-        assert d.interrupt() == 0
+        sitl.wait(30)
+        assert d.stop() == 0
         out = subprocess.run([str(Path(PY).parent / "mavlogdump.py"), "--types",
                               "HIL_ACTUATOR_CONTROLS,ATTITUDE,HEARTBEAT", str(tlog)],
                              capture_output=True, text=True, timeout=120, cwd=ROOT)

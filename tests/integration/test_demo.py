@@ -75,9 +75,10 @@ def cmdline_mentions(text: str) -> list[int]:
 
 
 def start_demo(args: list[str], log: Path) -> subprocess.Popen:
-    with open(log, "wb") as f:
-        return subprocess.Popen([sys.executable, "-m", "attctl", "demo", *args], cwd=REPO, stdin=subprocess.DEVNULL,
-                                stdout=f, stderr=subprocess.STDOUT)
+    """`attctl demo ARGS` as a child (attctl.procs: output in `log`, killed with the test run)."""
+    child = procs.Child("attctl demo", [sys.executable, "-m", "attctl", "demo", *args], log, cwd=REPO).start()
+    assert child.proc is not None
+    return child.proc
 
 
 def kill_all(pids: set[int]) -> None:

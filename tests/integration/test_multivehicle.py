@@ -2,45 +2,36 @@
 
 Default telemetry layout: every daemon is told to listen on the same loopback endpoint; the first
 one gets it, the others find it in use and connect to it. A subscriber connecting there sees all.
+(Vehicle 1 listens on an OS-chosen port; vehicles 2 and 3 are told to listen where it does.)
 """
 
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).parent))
-import zenoh  # noqa: E402
-from daemon_harness import (  # noqa: E402
-    free_tcp_port,
-    free_udp_port,
-    read_state,
-    start_daemon,
-    start_sitl,
-    wait_sim_time,
-)
+import zenoh
+from testkit import Harness, read_state, wait_sim_time, zenoh_endpoint
 
 
-def test_three_vehicles_one_subscriber(tmp_path: Path) -> None:
-    zport = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{zport}"
+def test_three_vehicles_one_subscriber(tmp_path: Path, harness: Harness) -> None:
+    endpoint = "tcp/127.0.0.1:0"
     procs = []
     states = []
     try:
         for i in (1, 2, 3):
-            sim = free_udp_port()
-            procs.append(start_sitl(tmp_path, sim, "sim.speed=1.0", f"sim.sysid={i}", name=f"sitl{i}"))
+            sitl = harness.sitl("sim.speed=1.0", f"sim.sysid={i}", name=f"sitl{i}")
+            procs.append(sitl)
             st = tmp_path / f"state{i}.csv"
             states.append(st)
-            procs.append(start_daemon(tmp_path, sim, free_udp_port(), f"links.sysid={i}", "mode=TRAJECTORY",
-                                      "safety.auto_arm=true", f"record.state_file={st}", "telemetry.enabled=true",
-                                      f"telemetry.listen=[{endpoint}]", "telemetry.state_hz=20",
-                                      name=f"daemon{i}"))
-            time.sleep(0.5)  # vehicle 1 takes the endpoint first
+            procs.append(harness.daemon(sitl, None, f"links.sysid={i}", "mode=TRAJECTORY",
+                                        "safety.auto_arm=true", f"record.state_file={st}", "telemetry.enabled=true",
+                                        f"telemetry.listen=[{endpoint}]", "telemetry.state_hz=20",
+                                        name=f"daemon{i}"))  # ready: its zenoh listener is open
+            if i == 1:
+                endpoint = zenoh_endpoint(procs[-1])
         conf = zenoh.Config()
         conf.insert_json5("mode", '"client"')
         conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -63,7 +54,7 @@ def test_three_vehicles_one_subscriber(tmp_path: Path) -> None:
         for st in states:
             assert wait_sim_time(st, 4.0, timeout=60)
         for p in procs[1::2]:
-            assert p.interrupt() == 0, p.text()[-1000:]
+            assert p.stop() == 0, p.text()[-1000:]
         for st in states:
             cols = read_state(st)
             t = np.array(cols["t"])

@@ -1,7 +1,7 @@
 """Reliability suite: the daemon attacked the way the real world will (issue 7, item 3).
 
 Real subprocesses (`python -m sitl`, `python -m attctl run`), real UDP sockets on 127.0.0.1, a real
-zenoh peer on a free loopback tcp port; every wait is bounded, every process killed in `finally`.
+zenoh peer on an OS-chosen loopback tcp port; every wait is bounded, every process killed in `finally`.
 
 - fuzzing the daemon's GCS, offboard and sim ports while it flies (random bytes, truncated and
   bit-flipped MAVLink 2 packets, valid packets with hostile values);
@@ -19,36 +19,31 @@ import os
 import re
 import socket
 import subprocess
-import sys
 import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).parent))
-from daemon_harness import (  # noqa: E402
+from testkit import (
     PY,
     ROOT,
-    daemon_local_ports,
+    Harness,
     final_stats,
-    free_tcp_port,
-    free_udp_port,
-    gcs,
     main_mode,
+    open_zenoh_listener,
     read_csv_columns,
     read_state,
     recv,
+    reopen_zenoh_listener,
     sim_time,
-    sitl_client_port,
     sitl_counters,
-    start_daemon,
-    start_sitl,
     wait_sim_time,
 )
 
+from attctl import procs
+
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
@@ -239,16 +234,15 @@ def _replies(mav: mavlink2.MAVLink, datagrams: list[bytes], controls: list[float
 
 
 # ---------------------------------------------------------------------------------- fuzzing
-def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
+def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path, harness: Harness) -> None:
     """Tens of thousands of hostile datagrams on the GCS, offboard and sim ports of a flying daemon
     (lockstep, SITL at max speed, TRAJECTORY, armed): it keeps ticking, every actuator command is
     finite and in [0, 1], it counts what it refused, the parameters are unchanged, it exits 0."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state, truth = tmp_path / "state.csv", tmp_path / "truth.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=max", f"truth.file={truth}", "truth.decimation=1")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=TRAJECTORY", "safety.auto_arm=true",
-                     f"record.state_file={state}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=max", f"truth.file={truth}", "truth.decimation=1")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=TRAJECTORY", "safety.auto_arm=true",
+                       f"record.state_file={state}")
     fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     fuzz.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)  # the daemon's replies and streams
     fuzz.bind(("127.0.0.1", 0))
@@ -259,8 +253,8 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4 and h.base_mode & ARMED) is not None, \
             d.text()[-2000:]
-        gcs_local, off_local = daemon_local_ports(d)
-        sim_local = sitl_client_port(sitl)
+        gcs_local, off_local = d.ready["gcs_local_port"], d.ready["offboard_local_port"]
+        sim_local = d.ready["sim_local_port"]
         targets = {"gcs": ("127.0.0.1", gcs_local), "off": ("127.0.0.1", off_local),
                    "sim": ("127.0.0.1", sim_local)}
         assert wait_sim_time(state, 0.5, 20)
@@ -338,11 +332,11 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
                 params[p.param_id] = p.param_value
         assert params.get("ATC_LAW") == 2.0 and params.get("ATC_K1") == 2.0 and params.get("ATC_MAX_TILT") > 0.1, \
             params
-        assert d.interrupt() == 0, d.text()[-2000:]
+        assert d.stop() == 0, d.text()[-2000:]
         stats = final_stats(d.text())
         c = stats["counters"]
         print(f"daemon: ticks={stats['ticks']} counters={c}")
-        assert d.p.returncode == 0
+        assert d.returncode == 0
         assert c.get("gcs_handler_errors", 0) == 0, c
         assert c.get("nonfinite_output", 0) == 0 and c.get("nonfinite_torque", 0) == 0, c
         # the refused traffic is accounted for (paced: at most a few dropped by the kernel)
@@ -369,7 +363,7 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
         assert (w >= 0).all() and (w <= 400.0).all()
         assert all(v == 1.0 for v in cols["armed"][-1000:])
         assert seen_controls == []  # actuator commands go to the vehicle only, never to a stranger
-        assert sitl.interrupt() == 0
+        assert sitl.stop() == 0
         sc = sitl_counters(sitl.text())
         print(f"sitl: {sc}")
         assert sc["nonfinite_controls"] == 0 and sc["out_of_range_controls"] == 0, sc
@@ -385,12 +379,11 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_set_mode_nonfinite_param1_gets_denied_ack(tmp_path: Path) -> None:
+def test_set_mode_nonfinite_param1_gets_denied_ack(tmp_path: Path, harness: Harness) -> None:
     """A MAV_CMD_DO_SET_MODE whose param1 (base mode) is NaN or ±Inf must be answered DENIED like any
     other bad command, not crash the handler (which then sends no COMMAND_ACK at all)."""
-    gcs_port = free_udp_port()
-    d = start_daemon(tmp_path, free_udp_port(), gcs_port, "mode=HOLD")
-    m = gcs(gcs_port)
+    m = harness.gcs()
+    d = harness.daemon(procs.port_of(harness.udp_socket()), m, "mode=HOLD")  # no vehicle: a silent sim port
     try:
         assert m.wait_heartbeat(timeout=15), d.text()[-1500:]
         results = []
@@ -398,7 +391,7 @@ def test_set_mode_nonfinite_param1_gets_denied_ack(tmp_path: Path) -> None:
             m.mav.command_long_send(1, 1, MAV_CMD_DO_SET_MODE, 0, p1, 4, 3, 0, 0, 0, 0)
             ack = recv(m, "COMMAND_ACK", 1, lambda a: a.command == MAV_CMD_DO_SET_MODE)
             results.append(None if ack is None else ack.result)
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         c = final_stats(d.text())["counters"]
         print(f"\nDO_SET_MODE acks for param1 NaN/+Inf/-Inf: {results}; counters {c}")
         assert c.get("gcs_handler_errors", 0) == 0, c
@@ -408,18 +401,17 @@ def test_set_mode_nonfinite_param1_gets_denied_ack(tmp_path: Path) -> None:
         d.close()
 
 
-def test_spoofed_vehicle_state_from_a_stranger_is_refused(tmp_path: Path) -> None:
+def test_spoofed_vehicle_state_from_a_stranger_is_refused(tmp_path: Path, harness: Harness) -> None:
     """Valid-looking vehicle state sent to the daemon's sim port by another local process (not the SITL
     the daemon talks to) must be refused and counted, and must not disturb the flight."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true")
     spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoof.bind(("127.0.0.1", 0))
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4) is not None, d.text()[-2000:]
-        target = ("127.0.0.1", sitl_client_port(sitl))
+        target = ("127.0.0.1", d.ready["sim_local_port"])
         pk = Packets(seed=5, src_system=1, src_component=1)
         for i in range(100):  # level, at rest, finite: only the sender and the time stamps are wrong
             t_ms = 10_000_000 + 7 * i
@@ -431,7 +423,7 @@ def test_spoofed_vehicle_state_from_a_stranger_is_refused(tmp_path: Path) -> Non
         while m.recv_match(blocking=False) is not None:
             pass
         hb = recv(m, "HEARTBEAT", 3)
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         text = d.text()
         print(f"\nafter 100 spoofed states: heartbeat status {None if hb is None else hb.system_status}; "
               f"counters {final_stats(text)['counters']}")
@@ -449,25 +441,24 @@ def _q_roll(phi: float) -> list[float]:
 
 
 # ---------------------------------------------------------------------------------- flood
-def test_flood_of_useless_gcs_traffic_realtime(tmp_path: Path) -> None:
+def test_flood_of_useless_gcs_traffic_realtime(tmp_path: Path, harness: Harness) -> None:
     """Valid-but-useless traffic (HEARTBEAT, PARAM_REQUEST_READ of unknown names, REQUEST_DATA_STREAM)
     flooding the GCS and offboard ports of a real-time 250 Hz daemon: still flying (armed, ACTIVE,
     HOLD level, no failsafe), ticks ≈ rate × time; overruns and lateness printed."""
     rate, duration = 250.0, 9.0
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "controller.lockstep=false", f"controller.rate_hz={rate:g}",
-                     "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
-                     extra=["--duration", f"{duration:g}"])
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "controller.lockstep=false", f"controller.rate_hz={rate:g}",
+                       "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
+                       extra=["--duration", f"{duration:g}"])
     flood = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     flood.bind(("127.0.0.1", 0))
     flood.setblocking(False)
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4 and h.base_mode & ARMED) is not None, \
             d.text()[-2000:]
-        gcs_local, off_local = daemon_local_ports(d)
+        gcs_local, off_local = d.ready["gcs_local_port"], d.ready["offboard_local_port"]
         pk = Packets(seed=11)
         mav = pk.mav
         pkts = [pk.pack(mav.heartbeat_encode(6, 8, 0, 0, 4)),
@@ -496,7 +487,7 @@ def test_flood_of_useless_gcs_traffic_realtime(tmp_path: Path) -> None:
         print(f"\nflood: {total} datagrams in {t1 - t0:.2f} s ({total / (t1 - t0):.0f}/s): {dict(sent)}")
         hb = recv(m, "HEARTBEAT", 3)
         assert hb is not None and hb.system_status == 4 and hb.base_mode & ARMED and main_mode(hb) == HOLD, hb
-        assert d.p.wait(duration + 20) == 0, d.text()[-2000:]
+        assert d.wait(duration + 20) == 0, d.text()[-2000:]
         stats = final_stats(d.text())
         print(f"flood: daemon ticks={stats['ticks']} overruns={stats['overruns']} lateness_us={stats['lateness_us']} "
               f"compute_us={stats['compute_us']} counters={stats['counters']}")
@@ -559,16 +550,15 @@ def _state_rows(path: Path) -> list[list[str]]:
     return rows
 
 
-def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path) -> None:
+def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path, harness: Harness) -> None:
     """SITL SIGKILLed mid-flight: CRITICAL failsafe (rotors idle), tlog and state record complete up to the
     fault (read while the daemon is still in failsafe); SITL restarted: recovery without a daemon restart;
     at exit the tlog parses to its end and the record is monotone in t within each SITL session."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state, tlog = tmp_path / "state.csv", tmp_path / "flight.tlog"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0.1,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
-                     extra=["--tlog", str(tlog)])
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0.1,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
+                       extra=["--tlog", str(tlog)])
     sitl2 = None
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4) is not None, d.text()[-2000:]
@@ -598,8 +588,9 @@ def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path) -> Non
         assert set(hsq_t) == {int(round(v * 1e6)) for v in t}  # every state received was ticked and recorded
         print(f"\nSITL SIGKILL at sim t={t_fault:.3f} s: {len(rows)} state rows, {len(msgs)} tlog messages intact")
         # --- restart: recovery without a daemon restart
-        sitl2 = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]",
-                           name="sitl2")
+        # the same port again: the daemon sends there (the one port a test reuses, freed by the kill)
+        sitl2 = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]", name="sitl2",
+                             port=sitl.ready["port"])
         t_restart = time.monotonic()
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4 and h.base_mode & ARMED) is not None, \
             d.text()[-2000:]
@@ -611,7 +602,7 @@ def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path) -> Non
             if len(rows2) > len(rows) + 500:
                 break
             time.sleep(0.2)
-        assert d.interrupt() == 0, d.text()[-2000:]
+        assert d.stop() == 0, d.text()[-2000:]
         # --- final records: the part up to the fault unchanged, the new session after it
         rows2 = _state_rows(state)
         assert rows2[:len(rows)] == rows
@@ -637,15 +628,14 @@ def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path) -> Non
             sitl2.close()
 
 
-def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
+def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path, harness: Harness) -> None:
     """The GCS streams setpoints in OFFBOARD, then goes silent (socket closed, no heartbeats): the daemon
     keeps flying, falls back to HOLD (level) one setpoint timeout later and says so; a GCS coming back
     finds it armed and ACTIVE in HOLD."""
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}")
     m2 = None
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4) is not None, d.text()[-2000:]
@@ -667,7 +657,8 @@ def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
         m = None
         time.sleep(2.0)
         assert d.alive()
-        m2 = gcs(gcs_port)
+        m2 = harness.gcs(talk_to=d.ready["gcs_local_port"])  # a GCS coming back (on a new port) says hello
+        m2.mav.heartbeat_send(6, 8, 0, 0, 4)
         hb = recv(m2, "HEARTBEAT", 3)
         assert hb is not None and hb.system_status == 4 and hb.base_mode & ARMED and main_mode(hb) == HOLD, hb
         mt = re.search(r"setpoint loss detected at t=([\d.]+) s \(last setpoint t=([\d.]+) s, timeout ([\d.]+)",
@@ -676,7 +667,7 @@ def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
         t_det, t_last, timeout = map(float, mt.groups())
         assert timeout - 2e-4 < t_det - t_last <= timeout + 1e-3 + 2e-4  # times printed to 0.1 ms
         assert wait_sim_time(state, max(sim_time(state) + 0.5, t_det + 2.5), 15)  # still ticking, level again
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         cols = read_state(state)
         t = np.array(cols["t"])
         assert np.all(np.diff(t) >= 0)
@@ -700,22 +691,20 @@ def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
         sitl.close()
 
 
-def test_zenoh_peer_vanishes_daemon_keeps_flying(tmp_path: Path) -> None:
+def test_zenoh_peer_vanishes_daemon_keeps_flying(tmp_path: Path, harness: Harness) -> None:
     """The daemon publishes telemetry to a zenoh peer (explicit tcp endpoint on loopback, scouting off);
     the peer closes: the daemon keeps flying in step with the SITL; a peer back on the endpoint gets the
     telemetry again; SIGINT exits 0."""
     import json
 
-    import zenoh
-
-    from attctl import telemetry as tm
-
-    zport = free_tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
+    ep = ""
 
     def open_peer() -> tuple:
-        cfg = zenoh.Config.from_json5(tm.zenoh_config_json("peer", [ep], [], False, True))
-        session = zenoh.open(cfg)
+        nonlocal ep
+        if ep:  # back where it was (the port this test's first peer held)
+            session = reopen_zenoh_listener(ep)
+        else:  # listening on an OS-chosen port, read back from the session itself
+            session, ep = open_zenoh_listener()
         got: list[dict] = []
         sub = session.declare_subscriber("attctl/1/state", lambda s: got.append(json.loads(s.payload.to_bytes())))
         return session, sub, got
@@ -726,15 +715,14 @@ def test_zenoh_peer_vanishes_daemon_keeps_flying(tmp_path: Path) -> None:
             time.sleep(0.05)
         return len(got) >= n
 
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
     session, sub, got = open_peer()
     session2 = None
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
-                     "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]",
-                     "telemetry.state_hz=50")
-    m = gcs(gcs_port)
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", "safety.auto_arm=true", f"record.state_file={state}",
+                       "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]",
+                       "telemetry.state_hz=50")
     try:
         assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 4) is not None, d.text()[-2000:]
         assert wait_samples(got, 20, 15), d.text()[-2000:]
@@ -759,7 +747,7 @@ def test_zenoh_peer_vanishes_daemon_keeps_flying(tmp_path: Path) -> None:
         resumed = wait_samples(got2, 5, 15)
         print(f"zenoh peer back on {ep}: telemetry resumed = {resumed} ({len(got2)} samples)")
         assert resumed
-        assert d.interrupt(timeout=20) == 0, d.text()[-2000:]
+        assert d.stop(20) == 0, d.text()[-2000:]
         stats = final_stats(d.text())
         assert stats["counters"].get("gcs_handler_errors", 0) == 0
         assert "FAILSAFE" not in d.text()
@@ -772,31 +760,24 @@ def test_zenoh_peer_vanishes_daemon_keeps_flying(tmp_path: Path) -> None:
                 s.close()
 
 
-def _run_all(cmds: dict[str, list[str]], timeout: float = 60.0) -> dict[str, tuple[int, str]]:
-    """Run the commands concurrently (bounded); name → (exit code, stderr+stdout)."""
-    procs = {k: subprocess.Popen(v, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                 start_new_session=True) for k, v in cmds.items()}
+def _run_all(cmds: dict[str, list[str]], log_dir: Path, timeout: float = 60.0) -> dict[str, tuple[int, str]]:
+    """Run the commands concurrently (attctl.procs, bounded); name → (exit code, stderr+stdout)."""
     out = {}
-    try:
-        for k, p in procs.items():
+    with procs.ChildGroup(log_dir) as group:
+        kids = {k: group.start(k, v, cwd=ROOT) for k, v in cmds.items()}
+        for k, c in kids.items():
             try:
-                text, _ = p.communicate(timeout=timeout)
+                rc = c.wait(timeout)
             except subprocess.TimeoutExpired:
-                p.kill()
-                text, _ = p.communicate(5)
-            out[k] = (p.returncode, text)
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
+                rc = c.kill()
+            out[k] = (rc, c.text())
     return out
 
 
 DAEMON = [PY, "-m", "attctl", "run", "--set", "telemetry.enabled=false", "--duration", "1"]
 
 
-def test_port_in_use_at_startup(tmp_path: Path) -> None:
+def test_port_in_use_at_startup(tmp_path: Path, harness: Harness) -> None:
     """A UDP port already taken: the daemon's GCS/offboard/sim port or the SITL's port → exit 2 naming it.
     A zenoh listen port already taken: documented fallback, connect to it instead and fly (exit 0)."""
     busy = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(4)]
@@ -807,6 +788,7 @@ def test_port_in_use_at_startup(tmp_path: Path) -> None:
     ztcp.bind(("127.0.0.1", 0))
     ztcp.listen()
     zport = ztcp.getsockname()[1]
+    nobody = procs.port_of(harness.udp_socket())  # the zenoh case's vehicle: a silent port held here
     try:
         res = _run_all({
             "gcs": DAEMON + ["--set", f"links.gcs_local_port={ports[0]}"],
@@ -815,10 +797,10 @@ def test_port_in_use_at_startup(tmp_path: Path) -> None:
                              "--set", f"links.sim=udpin:127.0.0.1:{ports[2]}"],
             "sitl": [PY, "-m", "sitl", "--set", f"sim.port={ports[3]}", "--set", "sim.duration=1"],
             "zenoh": [PY, "-m", "attctl", "run", "--duration", "1", "--set", "links.gcs_local_port=0",
-                      "--set", "links.offboard_local_port=0", "--set", f"links.sim=udpout:127.0.0.1:{free_udp_port()}",
+                      "--set", "links.offboard_local_port=0", "--set", f"links.sim=udpout:127.0.0.1:{nobody}",
                       "--set", "telemetry.enabled=true", "--set", f"telemetry.listen=[tcp/127.0.0.1:{zport}]",
                       "--set", "telemetry.connect=[]"],
-        })
+        }, tmp_path)
         for name, port in zip(("gcs", "offboard", "sim", "sitl"), ports, strict=True):
             rc, text = res[name]
             assert rc == 2, (name, rc, text[-1500:])
@@ -858,7 +840,7 @@ def test_corrupted_config_exit_2(tmp_path: Path) -> None:
     (tmp_path / "sitl_bad.yaml").write_text("sim:\n  dt: -1\n")
     cmds["sitl"] = [PY, "-m", "sitl", "-c", str(tmp_path / "sitl_bad.yaml")]
     cases["sitl"] = (b"", "sim.dt")
-    res = _run_all(cmds)
+    res = _run_all(cmds, tmp_path)
     for name, (rc, text) in res.items():
         assert rc == 2, (name, rc, text[-1500:])
         assert cases[name][1] in text, (name, text[-1500:])
@@ -866,7 +848,7 @@ def test_corrupted_config_exit_2(tmp_path: Path) -> None:
         assert "stopped: rotors" not in text  # the daemon never started
 
 
-def test_hostile_vehicle_state_refused(tmp_path: Path) -> None:
+def test_hostile_vehicle_state_refused(tmp_path: Path, harness: Harness) -> None:
     """The test is the vehicle (the daemon's sim remote): between valid lockstep states it sends random
     bytes, truncated and bit-flipped state packets and states with hostile values. Every hostile one is
     refused and counted; every actuator command the daemon answers with is finite and in [0, 1]."""
@@ -874,7 +856,7 @@ def test_hostile_vehicle_state_refused(tmp_path: Path) -> None:
     veh.bind(("127.0.0.1", 0))
     veh.settimeout(2.0)
     port = veh.getsockname()[1]
-    d = start_daemon(tmp_path, port, free_udp_port(), "mode=TRAJECTORY", "safety.auto_arm=true")
+    d = harness.daemon(port, None, "mode=TRAJECTORY", "safety.auto_arm=true")
     pk = Packets(seed=11, src_system=1, src_component=51)
     rng = np.random.default_rng(12)
     rx = mavlink2.MAVLink(None)
@@ -914,7 +896,7 @@ def test_hostile_vehicle_state_refused(tmp_path: Path) -> None:
                         controls.extend(msg.controls[:4])
                         answered = answered or msg.time_usec == k * 1000
             assert answered, f"no answer to the state at t = {k} ms"
-        assert d.interrupt() == 0
+        assert d.stop() == 0
         c = final_stats(d.text())["counters"]
         print(f"\nhostile vehicle: sent {dict(sent)} + {n_valid} valid states; counters {c}")
         assert c.get("state_rejected", 0) == sent["hostile"], (c, sent)

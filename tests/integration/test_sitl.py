@@ -1,19 +1,19 @@
 """The SITL server as a real subprocess (`python -m sitl --set ...`) over real UDP on 127.0.0.1.
 
 The client is sitl.server.SimClient (attctl.mavlink_io only, no pymavlink import here).
-Ports are picked free at run time; every wait has a timeout; processes are killed in finally.
+The SITL binds an OS-chosen port and reports it on its ready line (attctl.procs); every wait has a
+timeout; processes are killed in finally.
 """
 
 from __future__ import annotations
 
 import contextlib
-import os
 import re
-import select
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from attctl import procs
 from attctl.config import build, read_yaml, to_dict
 from attctl.core.allocation import Mixer
 from attctl.core.angles import wrap_angle
@@ -35,20 +36,16 @@ PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv" / "bin" / "python
 DT_US = 1000
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
-
-
 @dataclass
 class Sitl:
-    proc: subprocess.Popen
+    child: procs.Child
     port: int
     stderr: str = ""
+
+    @property
+    def proc(self) -> subprocess.Popen:
+        assert self.child.proc is not None
+        return self.child.proc
 
     def counters(self) -> dict[str, int]:
         """Counters of the last status/exit line seen in stderr."""
@@ -57,44 +54,29 @@ class Sitl:
         return {k: int(v) for k, v in re.findall(r"(\w+)=(-?\d+)\b", lines[-1])}
 
     def stop(self, sig: int = signal.SIGINT) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            _, err = self.proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate(timeout=5)
-        self.stderr += err or ""
-        return self.proc.returncode
-
-
-def _read_line(proc: subprocess.Popen, timeout: float) -> str:
-    assert proc.stderr is not None
-    ready, _, _ = select.select([proc.stderr], [], [], timeout)
-    return proc.stderr.readline() if ready else ""
+        rc = self.child.stop(10.0, sig)
+        self.stderr = self.child.text()
+        assert rc is not None
+        return rc
 
 
 @contextlib.contextmanager
 def sitl(*sets: str, speed: str = "max") -> Iterator[Sitl]:
-    """Start `python -m sitl` on a free port; stop it (SIGINT, then kill) in finally."""
-    port = free_udp_port()
-    args = [PY, "-m", "sitl", "--set", f"sim.port={port}", "--set", f"sim.speed={speed}",
-            "--set", "sim.status_period=0"]
-    for s in sets:
-        args += ["--set", s]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    s = Sitl(proc, port)
-    try:
-        first = ""
-        deadline = time.monotonic() + 20
-        while "listening" not in first and time.monotonic() < deadline and proc.poll() is None:
-            first = _read_line(proc, 1.0)
-            s.stderr += first
-        assert "listening" in first, f"SITL did not start: {s.stderr}"
-        yield s
-    finally:
-        s.stop()
+    """Start `python -m sitl` on an OS-chosen port (read from its ready line); stop it (SIGINT, then kill)
+    in finally."""
+    args = [PY, "-m", "sitl", "--set", "sim.port=0", "--set", f"sim.speed={speed}", "--set", "sim.status_period=0",
+            *procs.set_args(sets)]
+    with tempfile.TemporaryDirectory(prefix="attctl-sitl-") as tmp:
+        s = Sitl(procs.Child("sitl", args, Path(tmp) / "sitl.log", cwd=ROOT), 0)
+        try:
+            s.child.start()
+            try:
+                s.port = int(s.child.wait_ready(20)["port"])
+            except procs.ChildError as exc:
+                raise AssertionError(f"SITL did not start: {exc}") from None
+            yield s
+        finally:
+            s.stop()
 
 
 def connect(port: int, fast: bool = False) -> tuple[SimClient, SimState]:
@@ -270,10 +252,8 @@ def test_sigusr1_prints_counters_while_running() -> None:
         c, st = connect(s.port)
         advance(c, st, [0.5] * 4)
         s.proc.send_signal(signal.SIGUSR1)
-        line = ""
-        deadline = time.monotonic() + 5
-        while "counters" not in line and time.monotonic() < deadline:
-            line = _read_line(s.proc, 1.0)
+        found = s.child.wait_for(re.compile(r"^.*counters.*$", re.MULTILINE), 5)
+        line = "" if found is None else found.group(0)
         c.close()
         assert "counters" in line and "steps=1" in line
         assert s.proc.poll() is None

@@ -490,47 +490,31 @@ def test_cli_usage_errors() -> None:
     assert exc.value.code == 2
 
 
-def test_sitl_publishes_truth_on_zenoh(tmp_path) -> None:
-    """`truth.zenoh: true`: the SITL publishes its true state on sitl/<sysid>/truth (real zenoh, loopback)."""
-    if str(Path(__file__).parent) not in sys.path:
-        sys.path.insert(0, str(Path(__file__).parent))
-    from daemon_harness import free_tcp_port, free_udp_port, start_daemon, start_sitl
+def test_sitl_publishes_truth_on_zenoh(harness) -> None:
+    """`truth.zenoh: true`: the SITL publishes its true state on sitl/<sysid>/truth (real zenoh, loopback).
 
-    zport = free_tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
-    sim = free_udp_port()
-    sitl = start_sitl(tmp_path, sim, "sim.speed=1.0", "truth.zenoh=true", f"truth.zenoh_connect=[{ep}]",
-                      "sim.sysid=4")
-    d = start_daemon(tmp_path, sim, free_udp_port(), "links.sysid=4", "mode=TRAJECTORY", "safety.auto_arm=true",
-                     "telemetry.enabled=true", f"telemetry.listen=[{ep}]")
+    The test's own zenoh peer listens (on an OS-chosen port it reads back); the SITL and the daemon connect
+    to it."""
+    from testkit import open_zenoh_listener
+
+    session, ep = open_zenoh_listener()
     got = []
     try:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", json.dumps([ep]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        session = None
-        end = time.monotonic() + 15
-        while session is None and time.monotonic() < end:  # the daemon opens its listener after start-up
-            try:
-                session = zenoh.open(conf)
-            except zenoh.ZError:
-                time.sleep(0.2)
-        assert session is not None, d.text()[-1000:]
-        with session:
-            sub = session.declare_subscriber("sitl/4/truth")
-            end = time.monotonic() + 20
-            while time.monotonic() < end and len(got) < 20:
-                s = sub.try_recv()
-                if s is None:
-                    time.sleep(0.01)
-                    continue
-                got.append(json.loads(s.payload.to_bytes()))
-            sub.undeclare()
+        sub = session.declare_subscriber("sitl/4/truth")
+        sitl = harness.sitl("sim.speed=1.0", "truth.zenoh=true", f"truth.zenoh_connect=[{ep}]", "sim.sysid=4")
+        d = harness.daemon(sitl, None, "links.sysid=4", "mode=TRAJECTORY", "safety.auto_arm=true",
+                           "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]")
+        end = time.monotonic() + 20
+        while time.monotonic() < end and len(got) < 20:
+            s = sub.try_recv()
+            if s is None:
+                time.sleep(0.01)
+                continue
+            got.append(json.loads(s.payload.to_bytes()))
+        sub.undeclare()
+        assert len(got) >= 20, d.text()[-1000:] + sitl.text()[-1000:]
     finally:
-        d.close()
-        sitl.close()
-    assert len(got) >= 20
+        session.close()
     assert {"t", "phi", "theta", "psi", "p", "q", "r", "w1", "u2"} <= set(got[0])
     ts = [g["t"] for g in got]
     assert all(b > a for a, b in zip(ts, ts[1:], strict=False))

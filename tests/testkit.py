@@ -1,0 +1,251 @@
+"""Helpers for the tests (and bench/soak.py) that run the real SITL and daemon: `Harness` starts them
+through attctl.procs and owns everything it started; a pymavlink ground station; readers of the
+daemon's state record and final stats line.
+
+Ports: nothing here picks a free port. The SITL binds `sim.port=0` and reports the port on its ready
+line (`Harness.sitl` waits for it); a test ground station binds its own socket first (`Harness.gcs`) and
+the daemon is pointed at it; links nobody reads go to sockets the harness holds; the daemon's own local
+ports are OS-chosen and read from its ready line (`child.ready`). Every wait is bounded.
+
+Importable as `testkit` from every test: tests/conftest.py lives next to it (pytest puts this directory
+on sys.path when it loads that conftest); the `harness` fixture is defined there.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from attctl import procs
+
+os.environ.setdefault("MAVLINK20", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+STOP_MARK = "stopped: rotors commanded to zero;"
+
+
+def gcs_port(m: Any) -> int:
+    """The UDP port a pymavlink `udpin` connection is bound to."""
+    return int(m.port.getsockname()[1])
+
+
+class Harness:
+    """The children, ground stations and sockets of one test; `close()` stops and closes them all."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = Path(tmp)
+        self.group = procs.ChildGroup(self.tmp, grace=5.0)
+        self.links: list[Any] = []
+
+    def sitl(self, *sets: str, name: str = "sitl", port: int = 0, ready: bool = True) -> procs.Child:
+        """`python -m sitl` on `port` (0: OS-chosen); with `ready`, waits for its ready line
+        (`child.ready["port"]` is the port it bound)."""
+        argv = procs.python_argv("sitl", *procs.set_args([f"sim.port={port}", "sim.status_period=0", *sets]))
+        child = self.group.start(name, argv, cwd=ROOT)
+        if ready:
+            child.wait_ready()
+        return child
+
+    def daemon(self, sim: procs.Child | int, gcs: Any = None, *sets: str, extra: list[str] | None = None,
+               name: str = "daemon", ready: bool = True) -> procs.Child:
+        """`attctl run` sending to `sim` (a ready SITL child or a port) and to `gcs` (a ground station from
+        `gcs()`, a port, or None: a socket held here); its offboard link goes to a socket held here.
+        Local ports OS-chosen; telemetry off unless `sets` say otherwise. With `ready`, waits for its
+        ready line (`child.ready`: sim/gcs/offboard local ports)."""
+        sim_port = sim.ready["port"] if isinstance(sim, procs.Child) else int(sim)
+        if gcs is None:
+            gcs = procs.port_of(self.group.udp_socket())
+        gcs_target = gcs if isinstance(gcs, int) else gcs_port(gcs)
+        off = procs.port_of(self.group.udp_socket())
+        argv = procs.python_argv("attctl", "run", *procs.set_args([
+            f"links.sim=udpout:127.0.0.1:{sim_port}", f"links.gcs=udpout:127.0.0.1:{gcs_target}",
+            f"links.offboard=udpout:127.0.0.1:{off}", "links.gcs_local_port=0", "links.offboard_local_port=0",
+            "telemetry.enabled=false", *sets]), *(extra or []))
+        child = self.group.start(name, argv, cwd=ROOT)
+        if ready:
+            child.wait_ready()
+        return child
+
+    def gcs(self, source_system: int = 255, talk_to: int | None = None, **kw: Any) -> Any:
+        """A pymavlink ground station on its own OS-chosen UDP port (`gcs_port(m)`), as QGC/MAVProxy
+        listen where a vehicle sends. With `talk_to`, it also sends to that port (a daemon's local GCS
+        port) before it has heard anything, as a ground station that speaks first does."""
+        from pymavlink import mavutil
+
+        m = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=source_system, source_component=190,
+                                       **kw)
+        # pymavlink's udpin sets SO_REUSEADDR before binding, and Linux may then hand bind(port 0) a port
+        # another SO_REUSEADDR socket already holds (seen here: 19 of 1000 such sockets shared a port).
+        # Use a socket of our own instead, bound without it.
+        sock = self.group.udp_socket()
+        sock.setblocking(False)
+        m.port.close()
+        m.port, m.fd = sock, sock.fileno()
+        if talk_to is not None:  # pymavlink's udpin sends to the clients it has heard from
+            m.clients.add(("127.0.0.1", talk_to))
+            m.clients_last_alive[("127.0.0.1", talk_to)] = time.time()
+        self.links.append(m)
+        return m
+
+    def udp_socket(self) -> Any:
+        """A UDP socket on an OS-chosen loopback port, closed with the harness."""
+        return self.group.udp_socket()
+
+    def close(self) -> None:
+        try:
+            for m in self.links:
+                m.close()
+        finally:
+            self.group.close()
+
+
+def final_stats(text: str) -> dict:
+    """The JSON of the daemon's final 'stopped:' line."""
+    for line in text.splitlines()[::-1]:
+        if STOP_MARK in line:
+            return json.loads(line.split(STOP_MARK, 1)[1])
+    raise AssertionError("no final stats line in daemon output:\n" + text[-2000:])
+
+
+def read_state(path: Path) -> dict[str, list]:
+    """The daemon's state record as columns (floats, 'mode' as str)."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    cols: dict[str, list] = {k: [] for k in rows[0]} if rows else {}
+    for r in rows:
+        for k, v in r.items():
+            cols[k].append(v if k == "mode" else float(v))
+    return cols
+
+
+def recv(m: Any, mtype: str | list[str], timeout: float = 3.0, cond: Any = None) -> Any:
+    """Next message of `mtype` (str or list) satisfying `cond`, or None after `timeout` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = m.recv_match(type=mtype, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if msg is not None and (cond is None or cond(msg)):
+            return msg
+    return None
+
+
+def main_mode(hb: Any) -> tuple[int, int]:
+    return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+
+
+def latest(m: Any, mtype: str, window: float = 0.3) -> Any:
+    """Drain what is queued, then return the newest `mtype` seen within `window` s (None if none)."""
+    while m.recv_match(blocking=False) is not None:
+        pass
+    found = None
+    end = time.monotonic() + window
+    while time.monotonic() < end:
+        msg = m.recv_match(type=mtype, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if msg is not None:
+            found = msg
+    return found
+
+
+def last_queued(m: Any, mtype: str) -> Any:
+    """The newest `mtype` among the messages already received (reads the queue without waiting)."""
+    found = None
+    while True:
+        msg = m.recv_match(blocking=False)
+        if msg is None:
+            return found
+        if msg.get_type() == mtype:
+            found = msg
+
+
+def sim_time(path: Path) -> float:
+    """Sim time of the last complete row of the daemon's state record (0 if none yet)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            f.seek(max(0, size - 4096))
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return 0.0
+    for line in reversed(lines[:-1] if len(lines) > 1 else lines):
+        try:
+            return float(line.split(",", 1)[0])
+        except ValueError:
+            continue
+    return 0.0
+
+
+def wait_sim_time(path: Path, t: float, timeout: float = 60.0) -> bool:
+    """Wait (bounded) until the state record reaches sim time `t` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if sim_time(path) >= t:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def sitl_counters(text: str, prefix: str = "sitl: exit") -> dict[str, int]:
+    """The counters of the SITL's last `prefix` line (`sitl: exit t=…s name=value …`)."""
+    for line in text.splitlines()[::-1]:
+        if line.startswith(prefix):
+            return {k: int(v) for k, v in (f.split("=", 1) for f in line.split()[3:]) if v.lstrip("-").isdigit()}
+    raise AssertionError(f"no {prefix!r} line in SITL output:\n" + text[-1500:])
+
+
+def read_csv_columns(path: Path) -> dict[str, list[float]]:
+    """A numeric CSV (e.g. the SITL truth record) as float columns."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+
+
+# ---------------------------------------------------------------------------------------------- zenoh
+def zenoh_endpoint(child: procs.Child) -> str:
+    """The tcp endpoint a daemon's zenoh peer listens on: from its ready line, or — when that still says
+    port 0 — the one TCP port the kernel shows the child listening on."""
+    listen = [ep for ep in child.ready.get("zenoh_listen", []) if not ep.endswith(":0")]
+    if listen:
+        return listen[0]
+    ports = child.listening_tcp_ports()
+    assert len(ports) == 1, f"{child.name}: listening on TCP ports {ports}, expected one"
+    return f"tcp/127.0.0.1:{ports[0]}"
+
+
+def open_zenoh_listener(connect: tuple[str, ...] = ()) -> tuple[Any, str]:
+    """A zenoh peer session of this process listening on an OS-chosen loopback port: (session, endpoint).
+
+    The port is read back from the session's own admin space (no port is picked beforehand)."""
+    import zenoh
+
+    from attctl import telemetry as tm
+
+    cfg = zenoh.Config.from_json5(tm.zenoh_config_json("peer", ["tcp/127.0.0.1:0"], list(connect), False, True))
+    cfg.insert_json5("adminspace/enabled", "true")
+    session = zenoh.open(cfg)
+    try:
+        zid = str(session.info.zid())
+        for reply in session.get(f"@/{zid}/peer", timeout=5.0):
+            if reply.ok is not None:
+                locators = json.loads(reply.ok.payload.to_string())["locators"]
+                return session, next(loc for loc in locators if loc.startswith("tcp/127.0.0.1:"))
+    except Exception:
+        session.close()
+        raise
+    session.close()
+    raise RuntimeError("zenoh: no locator in the session's admin space")
+
+
+def reopen_zenoh_listener(endpoint: str) -> Any:
+    """A zenoh peer session listening on `endpoint` again (the same port a session of this test held
+    before: a peer coming back where it was)."""
+    import zenoh
+
+    from attctl import telemetry as tm
+
+    return zenoh.open(zenoh.Config.from_json5(tm.zenoh_config_json("peer", [endpoint], [], False, True)))

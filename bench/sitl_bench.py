@@ -2,8 +2,8 @@
 
     .venv/bin/python bench/sitl_bench.py [--steps 20000] [--runs 5] [--json FILE]
 
-Lockstep: the SITL runs as a real subprocess (`python -m sitl --set sim.speed=max` on a
-free loopback port); a minimal client (sitl.server.SimClient: attctl.mavlink_io only)
+Lockstep: the SITL runs as a real subprocess (`python -m sitl --set sim.speed=max` on an
+OS-chosen loopback port it reports); a minimal client (sitl.server.SimClient: attctl.mavlink_io only)
 answers each state with a HIL_ACTUATOR_CONTROLS. Figures are medians over --runs runs of
 --steps steps each, for the `fast` client (pre-built decoders) and the `codec` client
 (MavCodec.decode, i.e. pymavlink parsing), and for both plant models.
@@ -18,12 +18,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import select
-import signal
-import socket
 import statistics
-import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -32,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from attctl import procs  # noqa: E402
 from sitl.config import load_sitl_config  # noqa: E402
 from sitl.plant import (  # noqa: E402
     PAPER_X0,
@@ -48,14 +46,6 @@ from sitl.server import SimClient, Vehicle  # noqa: E402
 PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv" / "bin" / "python").exists() else sys.executable
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process (Linux /proc), NaN elsewhere."""
     try:
@@ -67,16 +57,16 @@ def _cpu_s(pid: int) -> float:
 
 def lockstep_rate(steps: int, model: str, fast: bool) -> tuple[float, float]:
     """(steps/s, SITL CPU µs per step) of one lockstep run through UDP against a fresh SITL subprocess."""
-    port = _free_port()
-    proc = subprocess.Popen([PY, "-m", "sitl", "--set", f"sim.port={port}", "--set", "sim.speed=max",
-                             "--set", f"plant.model={model}", "--set", "sim.status_period=0"],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    tmp = tempfile.TemporaryDirectory(prefix="attctl-sitl-bench-")
+    proc = procs.Child("sitl", [PY, "-m", "sitl", "--set", "sim.port=0", "--set", "sim.speed=max",
+                                "--set", f"plant.model={model}", "--set", "sim.status_period=0"],
+                       Path(tmp.name) / "sitl.log", cwd=ROOT).start()
     client = None
     try:
-        ready, _, _ = select.select([proc.stderr], [], [], 20.0)
-        if not ready or "listening" not in proc.stderr.readline():
-            raise RuntimeError("SITL did not start")
+        try:
+            port = proc.wait_ready(20.0)["port"]  # the port the SITL bound (OS-chosen) and reported
+        except procs.ChildError as exc:
+            raise RuntimeError(f"SITL did not start: {exc}") from None
         client = SimClient(port, fast=fast)
         client.heartbeat()
         st = client.recv_state(5.0)
@@ -99,13 +89,8 @@ def lockstep_rate(steps: int, model: str, fast: bool) -> tuple[float, float]:
     finally:
         if client is not None:
             client.close()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate(timeout=5)
+        proc.stop(10.0)
+        tmp.cleanup()
 
 
 def _time_us(fn, n: int, repeats: int = 5) -> float:

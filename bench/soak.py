@@ -20,7 +20,8 @@ At the end: ticks, overruns, lateness p50/p99/max (daemon loop statistics over 4
 at 1 Hz over zenoh, and the final window), counters, failsafes and recovery times, setpoint-loss
 fallback latencies, the SITL's actuator checks, and state-record checks. Exit 0 when every check held.
 
-Reuses the integration-test harness (tests/integration/daemon_harness.py) for the processes and the GCS.
+Reuses the test harness (tests/testkit.py, on attctl.procs) for the processes and the GCS: the SITL binds an
+OS-chosen port (restarts come back on the same one), the zenoh peer here listens on an OS-chosen port.
 """
 
 from __future__ import annotations
@@ -38,19 +39,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "integration"))
-from daemon_harness import (  # noqa: E402
-    daemon_local_ports,
-    final_stats,
-    free_tcp_port,
-    free_udp_port,
-    gcs,
-    main_mode,
-    read_state,
-    sitl_counters,
-    start_daemon,
-    start_sitl,
-)
+sys.path.insert(0, str(ROOT / "tests"))  # a script, not a test: tests/testkit.py by path
+from testkit import Harness, final_stats, main_mode, open_zenoh_listener, read_state, sitl_counters  # noqa: E402
 
 MAV_CMD_DO_SET_MODE = 176
 CRITICAL, ACTIVE = 5, 4
@@ -76,15 +66,11 @@ def _pct(values: list[float]) -> dict[str, float | None]:
 
 
 class LoopSink:
-    """A zenoh peer listening on `endpoint`, keeping the daemon's 1 Hz `attctl/1/loop` documents."""
+    """A zenoh peer listening on an OS-chosen loopback port (`endpoint`), keeping the daemon's 1 Hz
+    `attctl/1/loop` documents."""
 
-    def __init__(self, endpoint: str) -> None:
-        import zenoh
-
-        from attctl import telemetry as tm
-
-        cfg = zenoh.Config.from_json5(tm.zenoh_config_json("peer", [endpoint], [], False, True))
-        self.session = zenoh.open(cfg)
+    def __init__(self) -> None:
+        self.session, self.endpoint = open_zenoh_listener()
         self.docs: list[dict] = []
         self.lock = threading.Lock()
         self.sub = self.session.declare_subscriber("attctl/1/loop", self._on)
@@ -102,7 +88,8 @@ class Soak:
         self.args = args
         self.out = out
         self.rng = np.random.default_rng(args.seed)
-        self.sim_port, self.gcs_port = free_udp_port(), free_udp_port()
+        self.harness = Harness(out)
+        self.sim_port = 0  # the first SITL's OS-chosen port; restarts come back on it (the daemon sends there)
         self.state = out / "state.csv"
         self.tlog = out / "soak.tlog"
         self.sitl_n = 0
@@ -133,8 +120,12 @@ class Soak:
     # -------------------------------------------------------------- processes
     def start_sitl(self):
         self.sitl_n += 1
-        return start_sitl(self.out, self.sim_port, "sim.mode=realtime", "initial.attitude=[0,0,0]",
-                          "initial.rates=[0,0,0]", name=f"sitl{self.sitl_n}")
+        first = self.sim_port == 0  # a restart is not waited for: the loop below goes on meanwhile
+        sitl = self.harness.sitl("sim.mode=realtime", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]",
+                                 name=f"sitl{self.sitl_n}", port=self.sim_port, ready=first)
+        if first:
+            self.sim_port = sitl.ready["port"]
+        return sitl
 
     def log(self, t: float, text: str) -> None:
         self.events.append((t, text))
@@ -185,20 +176,18 @@ class Soak:
     # -------------------------------------------------------------- the run
     def run(self) -> dict:
         a = self.args
-        zport = free_tcp_port()
-        ep = f"tcp/127.0.0.1:{zport}"
         sink = None
         try:
-            sink = LoopSink(ep)
+            sink = LoopSink()
         except Exception as exc:  # zenoh missing: the final window only
             print(f"soak: no zenoh loop figures ({exc})", file=sys.stderr)
-        tele = ["telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]", "telemetry.state_hz=5"] \
-            if sink is not None else []
+        tele = ["telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{sink.endpoint}]",
+                "telemetry.state_hz=5"] if sink is not None else []
         sitl = self.start_sitl()
-        d = start_daemon(self.out, self.sim_port, self.gcs_port, "controller.lockstep=false",
-                         f"controller.rate_hz={a.rate:g}", "mode=HOLD", "safety.auto_arm=true",
-                         f"record.state_file={self.state}", *tele, extra=["--tlog", str(self.tlog)])
-        m = gcs(self.gcs_port)
+        m = self.harness.gcs()
+        d = self.harness.daemon(sitl, m, "controller.lockstep=false", f"controller.rate_hz={a.rate:g}", "mode=HOLD",
+                                "safety.auto_arm=true", f"record.state_file={self.state}", *tele,
+                                extra=["--tlog", str(self.tlog)])
         sitl_sessions: list[dict] = []
         t0 = time.monotonic()
         duration = a.minutes * 60.0
@@ -293,7 +282,7 @@ class Soak:
                 if a.flood_rate > 0 and 36.0 <= ct < 39.0:
                     if flood_start is None:
                         flood_start, flood_sent = now, 0
-                        flood_addr = flood_addr or ("127.0.0.1", daemon_local_ports(d)[0])
+                        flood_addr = flood_addr or ("127.0.0.1", d.ready["gcs_local_port"])
                     while flood_sent < a.flood_rate * (now - flood_start):
                         flood_sock.sendto(flood_pkts[flood_sent % len(flood_pkts)], flood_addr)
                         flood_sent += 1
@@ -311,16 +300,14 @@ class Soak:
                     raise RuntimeError("the daemon died:\n" + d.text()[-2000:])
                 time.sleep(0.005)
             wall = time.monotonic() - t0
-            rc = d.interrupt(timeout=20)
-            src = sitl.interrupt()
+            rc = d.stop(20)
+            src = sitl.stop()
             text = d.text()
             stats = final_stats(text)
             sitl_sessions.append(sitl_counters(sitl.text()))
         finally:
             flood_sock.close()
-            m.close()
-            d.close()
-            sitl.close()
+            self.harness.close()
             if sink is not None:
                 sink.close()
         return self.report(stats, rc, src, wall, sitl_sessions[-1], sink, text)

@@ -3,7 +3,7 @@
     .venv/bin/python bench/sitl_bench.py [--steps 20000] [--runs 5] [--json FILE]
 
 Lockstep: the SITL runs as a real subprocess (`python -m sitl --set sim.speed=max` on a
-free loopback port); a minimal client (sitl.server.SimClient: attctl.mavlink_io only)
+free loopback port); a minimal client (sitl.client.SimClient: attctl.mavlink_io only)
 answers each state with a HIL_ACTUATOR_CONTROLS. Figures are medians over --runs runs of
 --steps steps each, for the `fast` client (pre-built decoders) and the `codec` client
 (MavCodec.decode, i.e. pymavlink parsing), and for both plant models.
@@ -32,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sitl.client import SimClient  # noqa: E402
 from sitl.config import load_sitl_config  # noqa: E402
 from sitl.plant import (  # noqa: E402
     PAPER_X0,
@@ -43,7 +44,7 @@ from sitl.plant import (  # noqa: E402
     rigid_body_state,
     rigid_body_step,
 )
-from sitl.server import SimClient, Vehicle  # noqa: E402
+from sitl.vehicle import Vehicle  # noqa: E402
 
 PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv" / "bin" / "python").exists() else sys.executable
 

@@ -1,6 +1,6 @@
 """The SITL server as a real subprocess (`python -m sitl --set ...`) over real UDP on 127.0.0.1.
 
-The client is sitl.server.SimClient (attctl.mavlink_io only, no pymavlink import here).
+The client is sitl.client.SimClient (attctl.mavlink_io only, no pymavlink import here).
 Ports are picked free at run time; every wait has a timeout; processes are killed in finally.
 """
 
@@ -26,9 +26,9 @@ from attctl.config import build, read_yaml, to_dict
 from attctl.core.allocation import Mixer
 from attctl.core.angles import wrap_angle
 from attctl.mavlink_io import MAV, MavCodec
+from sitl.client import SimClient, SimState
 from sitl.config import ConfigError, SitlConfig, load_sitl_config
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
-from sitl.server import SimClient, SimState
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv" / "bin" / "python").exists() else sys.executable
@@ -416,7 +416,7 @@ def test_disarmed_commands_stop_the_rotors_and_truth_csv(tmp_path: Path) -> None
         finally:
             c.close()
         assert s.stop() == 0
-    from sitl.server import TRUTH_COLUMNS
+    from sitl.truth import TRUTH_COLUMNS
 
     lines = truth.read_text().splitlines()
     assert lines[0].split(",") == list(TRUTH_COLUMNS)

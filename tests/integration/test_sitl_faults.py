@@ -15,7 +15,7 @@ import pytest
 from test_sitl import DT_US, SimState, connect, const, fly, sitl
 
 from sitl.config import SitlConfig
-from sitl.server import TRUTH_COLUMNS
+from sitl.truth import TRUTH_COLUMNS
 
 AF = SitlConfig().airframe
 AT_REST = ("airframe.residual_rotor_speed=0", "faults.mismatch.drag_scale=[0,0,0]", "initial.rates=[0,0,0]",

@@ -1,0 +1,120 @@
+"""A minimal lockstep client of the SITL (tests, benchmarks, scripts): no pymavlink import,
+everything through attctl.mavlink_io.
+
+It speaks the sim link of sitl/server.py: HEARTBEAT to become the SITL's client,
+one state datagram (ATTITUDE + HIL_STATE_QUATERNION) per sim step in, one
+HIL_ACTUATOR_CONTROLS (controls[0..3] = Ω_i/Ω_max, the armed flag in `mode`, the
+lockstep flag in `flags`) per state out.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from attctl.mavlink_io import MAV, FastDecoder, FastEncoder, MavCodec, UdpLink
+
+_ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
+_LOCKSTEP = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+
+@dataclass(frozen=True)
+class SimState:
+    """One state datagram: sim time (µs, and ATTITUDE's ms), Euler angles (rad), body rates
+    (rad/s) as sent in ATTITUDE, and HIL_STATE_QUATERNION's quaternion and rates."""
+
+    t_us: int
+    time_boot_ms: int
+    attitude: tuple[float, float, float]
+    rates: tuple[float, float, float]
+    quaternion: tuple[float, float, float, float]
+    hsq_rates: tuple[float, float, float]
+
+
+class SimClient:
+    """Talks to a SITL on 127.0.0.1:`port`: heartbeat, receive states, send actuator controls.
+
+    `fast=True` parses the state datagram with the pre-built decoders (the
+    benchmark); `fast=False` decodes with MavCodec (pymavlink underneath).
+    """
+
+    def __init__(self, port: int, host: str = "127.0.0.1", sysid: int = 255, compid: int = 190,
+                 fast: bool = False) -> None:
+        self.link = UdpLink(f"udpout:{host}:{port}", name="sim-client")
+        self.sock = self.link.sock
+        self.remote = (host, port)
+        self.codec = MavCodec(sysid, compid)
+        self.enc = FastEncoder(sysid, compid)
+        self._pack_act = self.enc.packer("hil_actuator_controls")
+        self._pack_hb = self.enc.packer("heartbeat")
+        self._att = FastDecoder("attitude")
+        self._hsq = FastDecoder("hil_state_quaternion")
+        self.fast = fast
+        self._timeout: float | None = None
+        self.heartbeats = 0
+        self.other = 0
+
+    def send_raw(self, data: bytes) -> None:
+        """Send one datagram to the SITL as is."""
+        self.sock.sendto(data, self.remote)
+
+    def heartbeat(self) -> None:
+        """A GCS HEARTBEAT: makes us the SITL's client (in lockstep it answers with the current state)."""
+        self.send_raw(self._pack_hb(0, MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 3))
+
+    def send_controls(self, t_us: int, controls: Sequence[float], armed: bool = True,
+                      lockstep: bool = True) -> None:
+        """HIL_ACTUATOR_CONTROLS answering the state of sim time `t_us` (µs); `controls` are
+        Ω_i/Ω_max ∈ [0, 1] for rotors 1–4 (padded with 0 to 16)."""
+        c = list(controls)[:16]
+        c += [0.0] * (16 - len(c))
+        self.send_raw(self._pack_act(int(t_us), _LOCKSTEP if lockstep else 0, *c,
+                                     _ARMED if armed else 0))
+
+    def _parse(self, data: bytes) -> SimState | None:
+        if self.fast and len(data) > 12 and data[0] == 0xFD:
+            n1 = data[1] + 12
+            a, h = self._att.parse(data[:n1]), self._hsq.parse(data[n1:])
+            if a is not None and h is not None:
+                av, hv = a[2], h[2]
+                return SimState(hv[0], av[0], (av[1], av[2], av[3]), (av[4], av[5], av[6]),
+                                (hv[1], hv[2], hv[3], hv[4]), (hv[5], hv[6], hv[7]))
+        att = hsq = None
+        for m in self.codec.decode(data):
+            typ = m.get_type()
+            if typ == "ATTITUDE":
+                att = m
+            elif typ == "HIL_STATE_QUATERNION":
+                hsq = m
+            elif typ == "HEARTBEAT":
+                self.heartbeats += 1
+            else:
+                self.other += 1
+        if att is None or hsq is None:
+            return None
+        return SimState(int(hsq.time_usec), int(att.time_boot_ms), (att.roll, att.pitch, att.yaw),
+                        (att.rollspeed, att.pitchspeed, att.yawspeed), tuple(hsq.attitude_quaternion),
+                        (hsq.rollspeed, hsq.pitchspeed, hsq.yawspeed))
+
+    def recv_state(self, timeout: float = 2.0) -> SimState | None:
+        """The next state datagram within about `timeout` s (heartbeats are counted and skipped)."""
+        deadline = time.monotonic() + timeout
+        if self._timeout != timeout:
+            self.sock.settimeout(timeout)
+            self._timeout = timeout
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(4096)
+            except (TimeoutError, BlockingIOError):
+                return None
+            except OSError:
+                data = b""
+            st = self._parse(data) if data else None
+            if st is not None:
+                return st
+            if time.monotonic() > deadline:
+                return None
+
+    def close(self) -> None:
+        """Close the socket."""
+        self.link.close()

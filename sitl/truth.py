@@ -1,0 +1,106 @@
+"""The SITL's truth record: what the plant really did, step by step (no sockets).
+
+To a file (`truth.file`, `.csv` or `.npz`, every `truth.decimation`-th step),
+one row per integration step k, with the true state at t_k and what was applied
+over [t_k, t_k + dt):
+  step               k
+  t                  sim time t_k, s
+  phi theta psi      true Euler ZYX angles, rad (paper model: the state, unwrapped;
+                     rigid_body: from the quaternion, in (−π, π])
+  p q r              true body rates, rad/s
+  qw qx qy qz        true attitude quaternion (body FRD w.r.t. NED)
+  u1                 collective thrust from the rotors, N
+  u2 u3 u4           rotor torques (eq. 4 forward), N·m
+  dx dy dz           external disturbance torque, N·m
+  w1 w2 w3 w4        rotor speeds applied (mean over the step), rad/s
+  c1 c2 c3 c4        normalised commands in force (after NaN/clamp handling)
+  armed              1 when the command in force was armed, else 0
+CSV has this header line; NPZ holds one array per column name.
+With `truth.zenoh`, the same rows are also published as JSON objects (one key per
+column) on `sitl/<sysid>/truth` every 1/`truth.zenoh_hz` s of sim time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from sitl.config import SitlConfig
+
+TRUTH_COLUMNS = ("step", "t", "phi", "theta", "psi", "p", "q", "r", "qw", "qx", "qy", "qz",
+                 "u1", "u2", "u3", "u4", "dx", "dy", "dz", "w1", "w2", "w3", "w4",
+                 "c1", "c2", "c3", "c4", "armed")
+
+
+class TruthRecorder:
+    """Writes TRUTH_COLUMNS rows to .csv (streamed) or .npz (written at close)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.npz = self.path.suffix.lower() == ".npz"
+        self.rows: list[tuple] = []
+        self._f: TextIO | None = None
+        if not self.npz:
+            self._f = open(self.path, "w")  # noqa: SIM115 — open for the server's lifetime
+            self._f.write(",".join(TRUTH_COLUMNS) + "\n")
+
+    def write(self, row: tuple) -> None:
+        if self._f is not None:
+            self._f.write(",".join(map(repr, row)) + "\n")
+        else:
+            self.rows.append(row)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+        elif self.npz:
+            arr = np.asarray(self.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
+            np.savez(self.path, **{c: arr[:, i] for i, c in enumerate(TRUTH_COLUMNS)})
+            self.npz = False
+
+
+class TruthOutput:
+    """Where the truth rows go: the file (every `truth.decimation`-th step) and the Zenoh key
+    `sitl/<sysid>/truth` (every 1/`truth.zenoh_hz` s of sim time), each when configured.
+
+    The constructor opens the file; `start_telemetry` starts Zenoh (the server calls it once
+    its UDP port is bound).
+    """
+
+    def __init__(self, cfg: SitlConfig) -> None:
+        self.cfg = cfg
+        self.recorder = TruthRecorder(cfg.truth.file) if cfg.truth.file else None
+        self.telemetry: Any = None
+        self._decimation = cfg.truth.decimation
+        self._tm_every = 1
+        self.active = self.recorder is not None
+
+    def start_telemetry(self, log: Callable[[str], None]) -> None:
+        """Start the Zenoh publisher when `truth.zenoh` (its messages go to `log`)."""
+        cfg = self.cfg
+        if not cfg.truth.zenoh:
+            return
+        from attctl.telemetry import Telemetry, TelemetrySettings
+
+        self.telemetry = Telemetry(TelemetrySettings(listen=(), connect=tuple(cfg.truth.zenoh_connect),
+                                                     key_prefix=f"sitl/{cfg.sim.sysid}", state_hz=0.0), log=log)
+        self._tm_every = max(1, int(round(1.0 / (cfg.truth.zenoh_hz * cfg.sim.dt))))
+        self.active = True
+
+    def write(self, row: tuple) -> None:
+        """One step's row (TRUTH_COLUMNS; row[0] is the step index k)."""
+        if self.recorder is not None and row[0] % self._decimation == 0:
+            self.recorder.write(row)
+        if self.telemetry is not None and row[0] % self._tm_every == 0:
+            self.telemetry.publish("truth", dict(zip(TRUTH_COLUMNS, (float(v) for v in row), strict=True)))
+
+    def close(self) -> None:
+        """Write and close the file (an .npz is written here), then stop Zenoh."""
+        if self.recorder is not None:
+            self.recorder.close()
+        if self.telemetry is not None:
+            self.telemetry.close()

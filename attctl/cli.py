@@ -20,7 +20,7 @@ DELEGATED = {
     "run": ("attctl.service", "the controller daemon (MAVLink service, fixed-rate loop)"),
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
     "telemetry": ("attctl.telemetry", "subscribe to the Zenoh telemetry and print it"),
-    "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
+    "montecarlo": ("sitl.montecarlo.cli", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
     "bench": ("sitl.bench", "performance figures"),
 }

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from attctl.config import build, to_dict  # noqa: E402
 from sitl import montecarlo as mc  # noqa: E402
-from sitl.mc_config import MonteCarloConfig  # noqa: E402
+from sitl.montecarlo.config import MonteCarloConfig  # noqa: E402
 
 
 def config(runs: int, duration: float, dt: float, law: str, batch: int) -> MonteCarloConfig:

@@ -1,4 +1,4 @@
-"""`attctl montecarlo` (sitl/montecarlo.py): exact vectorisation, reproducibility, paper equivalence, CLI.
+"""`attctl montecarlo` (sitl/montecarlo/): exact vectorisation, reproducibility, paper equivalence, CLI.
 
 Small N and short horizons: the whole file runs in well under 30 s.
 """
@@ -21,7 +21,7 @@ from attctl.core.metrics import MetricsAccumulator
 from attctl.core.model import Airframe
 from sitl import montecarlo as mc
 from sitl.experiments import simulate_paper
-from sitl.mc_config import DRAW_SPECS, MonteCarloConfig
+from sitl.montecarlo.config import DRAW_SPECS, MonteCarloConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 METRICS = ("settle_time_s", "iae", "u_peak", "du_peak", "final_error", "diverged", "sat_max_s", "sat_frac",

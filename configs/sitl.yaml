@@ -85,7 +85,7 @@ faults:
     start: 0.0             # sim time the fault begins, s
 
 truth:
-  file: null               # write the true state per step to this .csv or .npz (columns: sitl/server.py)
+  file: null               # write the true state per step to this .csv or .npz (columns: sitl/truth.py)
   decimation: 1            # every n-th step
   zenoh: false             # publish the truth (same columns) on Zenoh key sitl/<sysid>/truth
   zenoh_hz: 50.0           # publication rate, Hz of sim time

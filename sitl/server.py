@@ -86,6 +86,7 @@ class SitlCounters:
     overruns: int = 0
 
     def line(self) -> str:
+        """`name=value ...` of every counter."""
         return " ".join(f"{f.name}={getattr(self, f.name)}" for f in fields(self))
 
 
@@ -238,6 +239,7 @@ class SitlServer:
 
     # -- housekeeping -------------------------------------------------------------
     def status(self, prefix: str = "sitl: status") -> None:
+        """Write the counters line (sim time in s) to the log."""
         self.counters.state_clamped = self.vehicle.state_clamped
         self.log.write(f"{prefix} t={self.vehicle.t:.3f}s {self.counters.line()}\n")
         self.log.flush()
@@ -257,6 +259,7 @@ class SitlServer:
 
     # -- main loops -------------------------------------------------------------------
     def run(self) -> int:
+        """Serve until stopped (signal or `sim.duration`); the exit code. Logs the listening and ready lines first."""
         cfg = self.cfg.sim
         self.log.write(f"sitl: listening on udp {cfg.host}:{self.port} ({cfg.mode}, dt {cfg.dt:g} s, "
                        f"speed {cfg.speed}, model {self.cfg.plant.model})\n")

@@ -48,12 +48,14 @@ class TruthRecorder:
             self._f.write(",".join(TRUTH_COLUMNS) + "\n")
 
     def write(self, row: tuple) -> None:
+        """One row (a tuple in TRUTH_COLUMNS order)."""
         if self._f is not None:
             self._f.write(",".join(map(repr, row)) + "\n")
         else:
             self.rows.append(row)
 
     def close(self) -> None:
+        """Close the file; an .npz is written here."""
         if self._f is not None:
             self._f.close()
             self._f = None

@@ -260,4 +260,5 @@ class Vehicle:
         return (roll, pitch, yaw, rates[0], rates[1], rates[2], quat[0], quat[1], quat[2], quat[3])
 
     def observe(self) -> tuple:
+        """Reported (roll, pitch, yaw rad in (−π, π]; p, q, r rad/s; qw, qx, qy, qz) for the current sim time."""
         return self._obs

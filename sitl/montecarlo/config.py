@@ -47,6 +47,7 @@ class Dist:
     weights: list[float] = field_([], doc="choice: probabilities (normalised); empty = equal")
 
     def validate(self) -> None:
+        """Parameter consistency per kind (attctl.config.build calls this)."""
         if self.kind == "uniform" and not self.low <= self.high:
             raise ValueError(f"uniform needs low <= high, got low={self.low}, high={self.high}")
         if self.kind == "normal":
@@ -83,6 +84,7 @@ class Dist:
 
     @property
     def varies(self) -> bool:
+        """True when the distribution can produce more than one value."""
         lo, hi = self.support()
         return hi > lo
 
@@ -172,6 +174,7 @@ class DrawsConfig:
     rotor_speed_max: RotorSpeedMaxDist = field_(RotorSpeedMaxDist())
 
     def validate(self) -> None:
+        """Each support within its parameter's physical range (DRAW_SPECS); discrete sets where needed."""
         for name, (lo, hi, unit, _) in DRAW_SPECS.items():
             d: Dist = getattr(self, name)
             s_lo, s_hi = d.support()
@@ -199,6 +202,7 @@ class GainsConfig:
     smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
 
     def law_params(self) -> LawParams:
+        """The laws' parameters (attctl.core.laws.LawParams)."""
         return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width)
 
 
@@ -232,6 +236,7 @@ class MonteCarloConfig:
     spec: SpecConfig = field_(SpecConfig())
 
     def validate(self) -> None:
+        """Cross-field checks (attctl.config.build calls this); ValueError names the key."""
         if not self.laws:
             raise ValueError("laws: choose at least one of " + ", ".join(LAW_NAMES))
         if len(set(self.laws)) != len(self.laws):

@@ -182,7 +182,7 @@ def montecarlo_runs_per_s(runs: int, duration: float) -> tuple[float | None, str
     try:
         mc = importlib.import_module("sitl.montecarlo")
         from attctl.config import build
-        from sitl.mc_config import MonteCarloConfig
+        from sitl.montecarlo.config import MonteCarloConfig
     except ImportError as exc:
         return None, f"sitl.montecarlo not available ({exc})"
     run_study = getattr(mc, "run_study", None)

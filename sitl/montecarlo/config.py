@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from attctl.config import AirframeConfig, field_
 from attctl.core.laws import LAW_NAMES, LawParams, parse_exponent
 from attctl.core.model import GRAVITY
 
+#: The embedded defaults spelled out as YAML (`attctl montecarlo -c`; tests keep it equal to
+#: MonteCarloConfig()).
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "montecarlo.yaml"
 DIST_KINDS = ("const", "uniform", "normal", "choice")
 
 
@@ -43,6 +47,7 @@ class Dist:
     weights: list[float] = field_([], doc="choice: probabilities (normalised); empty = equal")
 
     def validate(self) -> None:
+        """Parameter consistency per kind (attctl.config.build calls this)."""
         if self.kind == "uniform" and not self.low <= self.high:
             raise ValueError(f"uniform needs low <= high, got low={self.low}, high={self.high}")
         if self.kind == "normal":
@@ -79,6 +84,7 @@ class Dist:
 
     @property
     def varies(self) -> bool:
+        """True when the distribution can produce more than one value."""
         lo, hi = self.support()
         return hi > lo
 
@@ -168,6 +174,7 @@ class DrawsConfig:
     rotor_speed_max: RotorSpeedMaxDist = field_(RotorSpeedMaxDist())
 
     def validate(self) -> None:
+        """Each support within its parameter's physical range (DRAW_SPECS); discrete sets where needed."""
         for name, (lo, hi, unit, _) in DRAW_SPECS.items():
             d: Dist = getattr(self, name)
             s_lo, s_hi = d.support()
@@ -195,6 +202,7 @@ class GainsConfig:
     smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
 
     def law_params(self) -> LawParams:
+        """The laws' parameters (attctl.core.laws.LawParams)."""
         return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width)
 
 
@@ -228,6 +236,7 @@ class MonteCarloConfig:
     spec: SpecConfig = field_(SpecConfig())
 
     def validate(self) -> None:
+        """Cross-field checks (attctl.config.build calls this); ValueError names the key."""
         if not self.laws:
             raise ValueError("laws: choose at least one of " + ", ".join(LAW_NAMES))
         if len(set(self.laws)) != len(self.laws):

@@ -153,6 +153,16 @@ def _parser() -> argparse.ArgumentParser:
                      help='one JSON line per sample: {"key": ..., "payload": <raw JSON payload>}')
     out.add_argument("--query", metavar="SELECTOR",
                      help="query once (e.g. 'attctl/1/config'), print the replies as JSON lines, exit")
+    rec = p.add_argument_group("recording and live view (extras: pip install 'attctl[foxglove]')")
+    rec.add_argument("--mcap", metavar="FILE",
+                     help="record every key matched by --key into a new MCAP file (json + jsonschema channels, "
+                          "one per key); closed cleanly on --duration, --count, Ctrl-C or SIGTERM")
+    rec.add_argument("--foxglove", action="store_true",
+                     help="serve the telemetry live to Foxglove (WebSocket, protocol foxglove.sdk.v1)")
+    rec.add_argument("--foxglove-port", type=int, default=8765, metavar="PORT",
+                     help="WebSocket port (default 8765; 0 = any free port, printed on the ready line)")
+    rec.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
+                     help="address the WebSocket server binds (default 127.0.0.1)")
     p.add_argument("--connect", nargs="+", action="extend", default=[], metavar="EP",
                    help=f"endpoint(s) to connect to (default {DEFAULT_ENDPOINT} unless --listen is given)")
     p.add_argument("--listen", nargs="+", action="extend", default=[], metavar="EP",
@@ -177,6 +187,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.count is not None and args.count < 1:
         print(f"attctl telemetry: --count: {args.count} must be >= 1", file=err)
+        return 2
+    usage = _check_sinks(args)
+    if usage:
+        print(f"attctl telemetry: {usage}", file=err)
         return 2
     missing = zenoh_missing()
     if missing:
@@ -214,6 +228,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.query:
             return _run_query(session, args.query, deadline)
+        if args.mcap or args.foxglove:
+            return _run_sinks(session, args, deadline)
         return _run_subscriber(session, args, deadline)
     except (KeyboardInterrupt, _Stop):
         return 0
@@ -230,6 +246,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                 session.close()
         with contextlib.suppress(ValueError, TypeError):
             signal.signal(signal.SIGTERM, old_term)
+
+
+def _check_sinks(args: argparse.Namespace) -> str:
+    """Usage errors of --mcap / --foxglove ("" when fine), before anything is opened."""
+    if not (args.mcap or args.foxglove):
+        return ""
+    if args.json or args.rate or args.query:
+        return "--mcap/--foxglove cannot be combined with --json, --rate or --query"
+    if not 0 <= args.foxglove_port <= 65535:
+        return f"--foxglove-port: {args.foxglove_port} is not a port (0-65535)"
+    from attctl.telemetry.sinks import check_mcap_path, missing_extras
+
+    return missing_extras(bool(args.mcap), args.foxglove) or (check_mcap_path(args.mcap) if args.mcap else "")
+
+
+def _run_sinks(session: Any, args: argparse.Namespace, deadline: float) -> int:
+    from attctl.telemetry import sinks
+
+    with sinks.StopFlag() as stop:  # from here on SIGINT/SIGTERM end the loop instead of raising
+        opened, ready = sinks.open_sinks(args.mcap, args.foxglove, args.foxglove_host, args.foxglove_port,
+                                         args.key)
+        return sinks.run(session, args.key, opened, ready, deadline, args.count, stop)
 
 
 def _open_retrying(cfg_json: str, mode: str, connect: Sequence[str], deadline: float) -> Any:

@@ -53,7 +53,8 @@ def plot(data: dict[str, list[tuple[int, dict]]], prefix: str, out: Path, title:
             pts = [(x, y) for x, y in pts if isinstance(y, (int, float)) and not isinstance(y, bool)]
             if pts:
                 xs, ys = zip(*pts, strict=True)
-                ax.plot(xs, ys, color=s.color, lw=1.2, ls="--" if s.dashed else "-", label=s.label, marker="." if len(pts) < 30 else None)
+                ax.plot(xs, ys, color=s.color, lw=1.2, ls="--" if s.dashed else "-", label=s.label,
+                        marker="." if len(pts) < 30 else None)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper right")
         ax.set_xlabel("receive time (s)", fontsize=8)

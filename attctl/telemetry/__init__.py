@@ -7,6 +7,11 @@ The only package of attctl that imports zenoh (DESIGN.md, "Zenoh telemetry (cont
 - `encoding`   strict JSON of payloads (non-finite → null, numpy → lists/numbers)
 - `publisher`  `TelemetrySettings` and the `Telemetry` publisher with its background thread
 - `cli`        the `attctl telemetry` command: subscriber, query, sample formatting, rate table
+- `sinks`      `attctl telemetry --mcap/--foxglove`: bounded inbox from the zenoh callback to the sinks
+- `recording`  the MCAP recorder (`mcap` package) and a reader for files cut short
+- `foxglove_bridge`  the live Foxglove WebSocket server (`foxglove-sdk`)
+- `schemas`    JSON Schemas of the keys (with units) for MCAP channels and Foxglove
+- `layout`     docs/foxglove-layout.json's panels and message paths
 
 Keys (prefix `attctl/<sysid>`, configurable), all JSON with encoding `application/json`:
 

@@ -1,9 +1,11 @@
 """`attctl telemetry`: subscribe to attctl's Zenoh telemetry and print it (or query a key once).
 
 Output: one readable line per sample (`format_sample`), `--json` raw JSON lines, or `--rate` a per-key
-rate table (`RateTable`). Exit 0 on Ctrl-C / SIGTERM / --duration / --count, 2 on usage errors, 1 on
-failure. Sessions are opened through `attctl.telemetry.session` (peer mode, multicast scouting off by
-default, connecting to tcp/127.0.0.1:7447 where every vehicle of the host is reachable).
+rate table (`RateTable`); `--mcap FILE` / `--foxglove` feed an MCAP recorder / a live Foxglove server
+instead (`sinks`; the mcap and foxglove extras). Exit 0 on Ctrl-C / SIGTERM / --duration / --count,
+2 on usage errors (a missing extra included), 1 on failure. Sessions are opened through
+`attctl.telemetry.session` (peer mode, multicast scouting off by default, connecting to
+tcp/127.0.0.1:7447 where every vehicle of the host is reachable).
 """
 
 from __future__ import annotations

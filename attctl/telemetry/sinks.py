@@ -183,13 +183,13 @@ def open_sinks(mcap_path: str | None, foxglove: bool, host: str, port: int, key:
     sinks: list = []
     ready: list[str] = []
     try:
-        if mcap_path:
-            sinks.append(McapRecorder(mcap_path).open())
-            ready.append(f"mcap: recording {key} to {mcap_path}")
-        if foxglove:
+        if foxglove:  # first: a port in use then leaves no empty MCAP file behind
             br = FoxgloveBridge(host, port).open()
             sinks.append(br)
             ready.append(f"foxglove: serving {key} on {br.url}")
+        if mcap_path:
+            sinks.append(McapRecorder(mcap_path).open())
+            ready.append(f"mcap: recording {key} to {mcap_path}")
     except Exception:
         _close_all(sinks)
         raise

@@ -23,6 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
+from attctl.telemetry.encoding import encode_json, to_jsonable
+
 #: Samples the inbox holds before it drops (about 16 s of 1 kHz state).
 INBOX_MAX = 16384
 #: Longest wait for a sample before the stop flags and periodic flushes are looked at, s.
@@ -59,16 +61,25 @@ class Inbox:
 
 
 def decode(data: bytes) -> tuple[dict, bytes]:
-    """(payload object, its JSON bytes): JSON objects pass unchanged, anything else is wrapped."""
+    """(payload object, its strict JSON bytes): a JSON object passes unchanged; anything else is wrapped,
+    and NaN/Infinity literals (not JSON; attctl never sends them) become null."""
+    loose: list[str] = []
+
+    def constant(name: str) -> float:
+        loose.append(name)
+        return float("nan")
+
     try:
-        payload = json.loads(data)
+        payload = json.loads(data, parse_constant=constant)
     except ValueError:
         payload = {"text": data.decode("utf-8", "replace")}
-        return payload, json.dumps(payload).encode()
-    if isinstance(payload, dict):
+        return payload, encode_json(payload)
+    if isinstance(payload, dict) and not loose:
         return payload, data
-    payload = {"value": payload}
-    return payload, json.dumps(payload, allow_nan=False).encode()
+    if not isinstance(payload, dict):
+        payload = {"value": payload}
+    payload = to_jsonable(payload)
+    return payload, encode_json(payload)
 
 
 def missing_extras(mcap: bool, foxglove: bool) -> str:

@@ -82,7 +82,9 @@ def test_publish_time_is_the_samples_own_time() -> None:
 def test_decode_keeps_objects_and_wraps_the_rest() -> None:
     raw = b'{"a":1}'
     assert decode(raw) == ({"a": 1}, raw)
-    assert decode(b"[1,2]") == ({"value": [1, 2]}, b'{"value": [1, 2]}')
+    assert decode(b"[1,2]") == ({"value": [1, 2]}, b'{"value":[1,2]}')
+    assert decode(b'{"a":NaN,"b":[Infinity]}') == ({"a": None, "b": [None]}, b'{"a":null,"b":[null]}')
+    assert decode(b"-Infinity") == ({"value": None}, b'{"value":null}')
     payload, data = decode(b"\xffnot json")
     assert "text" in payload and json.loads(data) == payload
 

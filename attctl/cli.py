@@ -36,6 +36,9 @@ def _paper_parser() -> argparse.ArgumentParser:
     p.add_argument("-c", "--config", help="controller config YAML (gains, airframe)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     p.add_argument("--no-plots", action="store_true", help="write metrics only")
+    p.add_argument("--extended", action="store_true",
+                   help="also fly attctl's own law(s) (metrics.json laws.<name>, 'extended', fig7_smoothness.png); "
+                        "the paper's three laws are unchanged")
     return p
 
 
@@ -59,7 +62,7 @@ def cmd_paper(argv: Sequence[str]) -> int:
     from sitl.experiments import paper_command
 
     paper_command(cfg.controller.law_params(), cfg.airframe.model(), Path(args.out), args.dt, args.duration,
-                  plots=plots)
+                  plots=plots, extended=args.extended)
     return 0
 
 

@@ -24,9 +24,10 @@ from typing import Any, TypeVar
 
 import yaml
 
-from attctl.core.laws import LAW_NAMES, LawParams, parse_exponent
+from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
 from attctl.core.reference import FilterParams
+from attctl.core.registry import LAW_NAMES
 
 T = TypeVar("T")
 
@@ -315,11 +316,14 @@ class AirframeConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    law: str = field_("nftbsc", choices=LAW_NAMES, doc="cbsc | sftbsc | nftbsc")
+    law: str = field_("nftbsc", choices=LAW_NAMES, doc="cbsc | sftbsc | nftbsc (the paper's) | snftbsc (attctl's own)")
     k1: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="gain k1, 1/s")
     k2: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="gain k2, 1/s")
     exponent: str = field_("1/7", check=_check_exponent, doc="a = 2s-1, ratio of odd integers in (0,1)")
     smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
+    smooth_eps: float = field_(0.1, lo=1e-3, hi=10.0, doc="SNFTBSC: ε of the regularised powers, rad / rad/s")
+    observer_bandwidth: float = field_(12.0, lo=0.0, hi=200.0,
+                                       doc="SNFTBSC: ω_o of the disturbance observer, rad/s (0 = off)")
     signed_drag: bool | None = field_(None, doc="drag model in f_ξ: k·ω|ω| (true) or k·ω² as printed (false); "
                                                 "null: printed with paper kinematics, signed with euler")
     kinematics: str = field_("paper", choices=("paper", "euler"),
@@ -334,7 +338,8 @@ class ControllerConfig:
     cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
 
     def law_params(self) -> LawParams:
-        return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width)
+        return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width, self.smooth_eps,
+                         self.observer_bandwidth)
 
 
 @dataclass(frozen=True)
@@ -393,6 +398,7 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("servo_output_raw", "SERVO_OUTPUT_RAW", 10.0, 1000.0, "ATC_SR_SERVO"),
     StreamSpec("actuator_output_status", "ACTUATOR_OUTPUT_STATUS", 10.0, 1000.0, "ATC_SR_ACT"),
     StreamSpec("debug_vect", "DEBUG_VECT", 50.0, 1000.0, "ATC_SR_DEBUG"),
+    StreamSpec("lyapunov", "NAMED_VALUE_FLOAT", 5.0, 50.0, "ATC_SR_LYAP"),
 )
 
 #: GCS stream rates in Hz (0 = off), one field per STREAMS entry; MAV_CMD_SET_MESSAGE_INTERVAL and the

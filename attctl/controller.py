@@ -22,9 +22,11 @@ from typing import NamedTuple
 
 from attctl.core.allocation import ScalarMixer
 from attctl.core.angles import wrap_angle_scalar
-from attctl.core.laws import AttitudeState, Law, Reference, make_law
+from attctl.core.laws import AttitudeState, Law, Reference
+from attctl.core.lyapunov import LyapunovMonitor, LyapunovSample, bound_M, bound_M_smooth
 from attctl.core.model import Airframe
 from attctl.core.reference import ScalarFilter, paper_reference_scalar
+from attctl.core.registry import make_law
 from attctl.params import LiveSettings
 from attctl.setpoint import Setpoint
 
@@ -47,6 +49,18 @@ class TickOutput(NamedTuple):
     rotor_speed: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     controls: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     saturated: bool = False
+    lyapunov: LyapunovSample | None = None  # the live certificate, for the laws it applies to
+
+
+def lyapunov_monitor(s: LiveSettings) -> LyapunovMonitor | None:
+    """The live Lyapunov monitor of the law in `s` (eqs. 17–19, Lemma 2): NFTBSC with the paper's M,
+    SNFTBSC with its M_ε; None for the laws the analysis does not cover (CBSC, SFTBSC)."""
+    lp = s.law_params()
+    if s.law == "nftbsc":
+        return LyapunovMonitor(bound_M(lp.k1, lp.s, lp.smoothing_width), lp.k1, lp.k2, lp.s)
+    if s.law == "snftbsc":
+        return LyapunovMonitor(bound_M_smooth(lp.k1, lp.k2, lp.s, lp.smooth_eps), lp.k1, lp.k2, lp.s)
+    return None
 
 
 class AttitudeController:
@@ -66,6 +80,7 @@ class AttitudeController:
         self.hold_yaw = 0.0
         self.settings = settings
         self.law: Law = self._make_law(settings)
+        self.monitor = lyapunov_monitor(settings)
         self.filter = ScalarFilter(settings.filter_params())
         self._version = settings.version
 
@@ -79,6 +94,7 @@ class AttitudeController:
             return
         self.settings = settings
         self.law = self._make_law(settings)
+        self.monitor = lyapunov_monitor(settings)
         self.filter.params = settings.filter_params()
         self._version = settings.version
 
@@ -90,6 +106,8 @@ class AttitudeController:
         self.filter.reset(angles, tuple(min(max(r, -lim), lim) for r in rates))
         self.hold_yaw = float(angles[2])
         self.law.reset()
+        if self.monitor is not None:
+            self.monitor.reset()
 
     def reference(self, t: float, dt: float, mode: str, mode_entry_t: float, setpoint: Setpoint | None) -> Reference:
         """The reference of `mode` at control time t (s), dt (s) since the last tick."""
@@ -117,9 +135,10 @@ class AttitudeController:
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
             self.counters["nonfinite_torque"] += 1
             u = _ZERO3
+        lyap = self.monitor.update(t, z1, z2) if self.monitor is not None else None
         if not armed:
             self.reset(state.angles, state.rates)
-            return TickOutput(ref, z1, z2, u)
+            return TickOutput(ref, z1, z2, u, lyapunov=lyap)
         if mode == "OFFBOARD" and setpoint is not None and setpoint.thrust is not None:
             thrust = setpoint.thrust * self.thrust_max
         else:
@@ -130,7 +149,7 @@ class AttitudeController:
         if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in c):  # never emitted
             self.counters["nonfinite_output"] += 1
             c = (0.0, 0.0, 0.0, 0.0)
-        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
+        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat, lyap)
 
     def idle(self, last: TickOutput, armed: bool) -> TickOutput:
         """Outputs without a usable vehicle state (failsafe, no state yet): rotors at the configured idle
@@ -138,4 +157,4 @@ class AttitudeController:
         idle = self.idle_rotor_speed if armed else 0.0
         c = min(1.0, idle / self.w_max)
         return last._replace(torque=_ZERO3, thrust=0.0, rotor_speed=(idle,) * 4, controls=(c,) * 4,
-                             saturated=False)
+                             saturated=False, lyapunov=None)

@@ -140,6 +140,9 @@ class Flight:
             out = self.controller.idle(self.out, c.armed)
         self.out = out
         self.sim.send_controls(now, t_us, out.controls, c.armed)
+        if out.lyapunov is not None and out.lyapunov.left:
+            axes = ", ".join(("roll", "pitch", "yaw")[i] for i in out.lyapunov.left)
+            self.events.emit(now, f"Lyapunov: {axes} left V<={out.lyapunov.V_region:.3g}", Severity.WARNING)
         self.stats.ticks += 1
         self.seq += 1
         self.on_sample(t, out)

@@ -13,8 +13,9 @@ from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 from attctl.config import STREAMS, AttctlConfig
-from attctl.core.laws import LAW_IDS, LAW_NAMES, LawParams, parse_exponent
+from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.reference import FilterParams
+from attctl.core.registry import LAW_IDS, LAW_NAMES
 
 
 class ParamError(ValueError):
@@ -34,6 +35,8 @@ class LiveSettings:
     exp_num: int
     exp_den: int
     smoothing_width: float
+    smooth_eps: float
+    observer_bw: float
     ref_bandwidth: float
     ref_rate_limit: float
     ref_accel_limit: float
@@ -50,6 +53,7 @@ class LiveSettings:
         return cls(
             law=cfg.controller.law, k1=cfg.controller.k1, k2=cfg.controller.k2,
             exp_num=e.numerator, exp_den=e.denominator, smoothing_width=cfg.controller.smoothing_width,
+            smooth_eps=cfg.controller.smooth_eps, observer_bw=cfg.controller.observer_bandwidth,
             ref_bandwidth=cfg.reference.bandwidth, ref_rate_limit=cfg.reference.rate_limit,
             ref_accel_limit=cfg.reference.accel_limit, max_tilt=cfg.reference.max_tilt,
             setpoint_timeout=cfg.safety.setpoint_timeout, state_timeout=cfg.safety.state_timeout,
@@ -57,7 +61,8 @@ class LiveSettings:
         )
 
     def law_params(self) -> LawParams:
-        return LawParams(self.k1, self.k2, Fraction(self.exp_num, self.exp_den), self.smoothing_width)
+        return LawParams(self.k1, self.k2, Fraction(self.exp_num, self.exp_den), self.smoothing_width,
+                         self.smooth_eps, self.observer_bw)
 
     def filter_params(self) -> FilterParams:
         return FilterParams(self.ref_bandwidth, self.ref_rate_limit, self.ref_accel_limit)
@@ -74,12 +79,17 @@ class ParamSpec:
 
 
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("ATC_LAW", "law", 0, 2, True, "control law: 0 = CBSC, 1 = SFTBSC, 2 = NFTBSC"),
+    ParamSpec("ATC_LAW", "law", 0, max(LAW_IDS.values()), True,
+              "control law: 0 = CBSC, 1 = SFTBSC, 2 = NFTBSC (the paper's), 3 = SNFTBSC (attctl's own)"),
     ParamSpec("ATC_K1", "k1", 1e-3, 1000.0, False, "gain k1 of the virtual control α (eq. 11), 1/s"),
     ParamSpec("ATC_K2", "k2", 1e-3, 1000.0, False, "gain k2 of the torque law (eq. 14), 1/s"),
     ParamSpec("ATC_EXP_NUM", "exp_num", 1, 99, True, "exponent 2s-1 = NUM/DEN: numerator (odd)"),
     ParamSpec("ATC_EXP_DEN", "exp_den", 1, 99, True, "exponent 2s-1 = NUM/DEN: denominator (odd)"),
     ParamSpec("ATC_SMOOTH_L", "smoothing_width", 1e-3, 10.0, False, "smoothing width l of eq. (11), rad"),
+    ParamSpec("ATC_SMOOTH_EPS", "smooth_eps", 1e-3, 10.0, False,
+              "SNFTBSC: width ε of the regularised powers, rad (z1) and rad/s (z2)"),
+    ParamSpec("ATC_ESO_BW", "observer_bw", 0.0, 200.0, False,
+              "SNFTBSC: disturbance-observer bandwidth, rad/s, 0 = off"),
     ParamSpec("ATC_REF_BW", "ref_bandwidth", 0.1, 100.0, False, "setpoint filter bandwidth, rad/s"),
     ParamSpec("ATC_REF_RATE", "ref_rate_limit", 0.01, 50.0, False, "setpoint filter rate limit, rad/s"),
     ParamSpec("ATC_REF_ACC", "ref_accel_limit", 0.1, 1000.0, False, "setpoint filter accel limit, rad/s²"),

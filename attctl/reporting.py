@@ -98,7 +98,7 @@ class Reporter:
                         st.rates if st else _ZERO3, out.ref, out.thrust / self.thrust_max, out.controls,
                         out.torque_cmd, out.torque, healthy=c.failsafe is None and st is not None,
                         prearm_ok=c.arm_refusal(fl.state_age(now), fl.state_timeout()) is None,
-                        load_permille=load, errors=errors)
+                        load_permille=load, errors=errors, lyapunov=out.lyapunov)
 
     # -- sending ------------------------------------------------------------------------------------------------
 
@@ -152,9 +152,14 @@ class Reporter:
             rec.write(t, mode, armed, (*ang, *rates, *out.ref.angle, *out.ref.rate, *out.z1, *out.z2,
                                        *out.torque_cmd, *out.torque, out.thrust, *out.rotor_speed), out.saturated)
         if tm is not None:
+            ly = out.lyapunov
             tm.publish_state(t, {
                 "t": t, "seq": fl.seq, "law": self.params.live.law, "armed": armed, "mode": mode,
                 "attitude": list(ang), "rates": list(rates), "ref": [float(v) for v in out.ref.angle],
                 "ref_rate": [float(v) for v in out.ref.rate], "z1": list(out.z1), "z2": list(out.z2),
                 "torque": list(out.torque_cmd), "torque_applied": list(out.torque), "thrust": out.thrust,
-                "rotor_speed": list(out.rotor_speed), "saturated": out.saturated})
+                "rotor_speed": list(out.rotor_speed), "saturated": out.saturated,
+                **({} if ly is None else {"lyapunov": {
+                    "V": list(ly.V), "V_region": ly.V_region, "in_region": list(ly.in_region),
+                    "t_entry_s": None if ly.t_entry_s == (None, None, None) else list(ly.t_entry_s),
+                    "T_s_bound": list(ly.T_s_bound)}})})

@@ -33,8 +33,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from attctl.core.laws import LawParams, Reference, make_law  # noqa: E402
+from attctl.core.laws import LawParams, Reference  # noqa: E402
 from attctl.core.model import Airframe  # noqa: E402
+from attctl.core.registry import make_law  # noqa: E402
 from attctl.telemetry import Telemetry, TelemetrySettings, zenoh_config_json  # noqa: E402
 
 RATES_HZ = (500, 1000, 2000, 5000, 10000, 20000, 40000)

@@ -34,6 +34,8 @@ controller:
   k2: 2.0
   exponent: 1/7
   smoothing_width: 0.1
+  smooth_eps: 0.1
+  observer_bandwidth: 12.0
   signed_drag: null
   kinematics: paper
   rate_hz: 1000.0
@@ -71,6 +73,7 @@ streams:
   servo_output_raw: 10.0
   actuator_output_status: 10.0
   debug_vect: 50.0
+  lyapunov: 5.0
 signing:
   key_file: null
   link_id: 1

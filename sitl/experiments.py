@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from attctl.core.laws import LAW_LABELS, LAW_NAMES, LawParams, law_torque
-from attctl.core.lyapunov import bound_M, k_bar, lyapunov_V, region_V, settle_bound
+from attctl.core.laws import PAPER_LAWS, AttitudeState, LawParams, Reference
+from attctl.core.lyapunov import bound_M, bound_M_smooth, k_bar, lyapunov_V, region_V, region_V_from_M, settle_bound
 from attctl.core.metrics import CHANNELS, MetricsAccumulator
 from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
+from attctl.core.registry import LAW_LABELS, OWN_LAWS, make_law
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
 
 
@@ -51,10 +52,11 @@ def plant_params(airframe: Airframe) -> PaperPlantParams:
 
 def simulate_paper(law: str, params: LawParams, airframe: Airframe, dt: float = 1e-3,
                    duration: float = 10.0, x0: np.ndarray = PAPER_X0) -> OfflineRun:
-    """Fly `law` on the paper model from x0 along the section IV references, ideal torques."""
+    """Fly `law` (any of attctl.core.registry) on the paper model from x0 along the section IV references,
+    ideal torques held over each period."""
     n = int(round(duration / dt))
     plant = plant_params(airframe)
-    inertia, drag = airframe.inertia_array, airframe.drag_array
+    ctl = make_law(law, params, airframe)
     ts = np.arange(n) * dt
     ref, ref_rate, ref_acc, _ = paper_trajectory(ts)
     xs = np.empty((n, 6))
@@ -64,8 +66,7 @@ def simulate_paper(law: str, params: LawParams, airframe: Airframe, dt: float = 
     acc = MetricsAccumulator(dt, duration)
     x = np.array(x0, dtype=float)
     for k in range(n):
-        u, z1, z2 = law_torque(law, x[:3], x[3:], ref[k], ref_rate[k], ref_acc[k], params, inertia, drag,
-                               airframe.rotor_inertia, airframe.residual_rotor_speed)
+        u, z1, z2 = ctl.step(float(ts[k]), AttitudeState(x[:3], x[3:]), Reference(ref[k], ref_rate[k], ref_acc[k]))
         xs[k], z1s[k], z2s[k], us[k] = x, z1, z2, u
         acc.update(z1, u)
         if np.isfinite(x).all():
@@ -129,17 +130,55 @@ def summary_markdown(doc: dict) -> str:
         "",
         "Claims: " + ", ".join(f"{k} = {'yes' if v else 'NO'}" for k, v in doc["claims"].items()),
     ]
+    for law, ly in doc.get("lyapunov_extended", {}).items():
+        lines += ["", f"Lyapunov ({law.upper()}, attctl's own): M_ε = {ly['M']:.4g}, k̄ = {ly['k_bar']:.4g}, "
+                  f"region V ≤ {ly['region_V']:.3g}; settling bound T_s ≤ "
+                  + ", ".join(f"{ch} {v:.3f} s" for ch, v in ly["settle_bound_s"].items())]
+    if "claims_extended" in doc:
+        lines += ["", "Own-law targets: " + ", ".join(f"{k} = {'yes' if v else 'NO'}"
+                                                   for k, v in doc["claims_extended"].items())]
     return "\n".join(lines) + "\n"
 
 
+def own_lyapunov_summary(params: LawParams, run: OfflineRun, theta: float = 0.5) -> dict:
+    """SNFTBSC's certificate: M_ε, k̄, the Lemma 2 region and the settling bounds from the run's x(0)."""
+    s, k1, k2 = params.s, params.k1, params.k2
+    M = bound_M_smooth(k1, k2, s, params.smooth_eps)
+    V0 = lyapunov_V(run.z1[0], run.z2[0])
+    return {"M": M, "k_bar": k_bar(k1, k2, s), "theta": float(theta), "region_V": region_V_from_M(M, k1, k2, s, theta),
+            "settle_bound_s": {ch: settle_bound(float(V0[i]), k1, k2, s, theta) for i, ch in enumerate(CHANNELS)}}
+
+
+def own_claims(metrics: dict, name: str) -> dict[str, bool]:
+    """The own law against the issue's targets: every axis peak |du/dt| ≤ 10× CBSC's, settle time ≤ 1.1×
+    NFTBSC's, final error ≤ ½ NFTBSC's."""
+    m, c, n = metrics[name], metrics["cbsc"], metrics["nftbsc"]
+
+    def st(d: dict) -> float:
+        return np.inf if d["settle_time_s"] is None else d["settle_time_s"]
+
+    return {
+        f"{name}_du_within_10x_cbsc": all(m[ch]["du_peak"] <= 10 * c[ch]["du_peak"] for ch in CHANNELS),
+        f"{name}_settles_within_1.1x_nftbsc": all(st(m[ch]) <= 1.1 * st(n[ch]) for ch in CHANNELS),
+        f"{name}_final_error_within_half_nftbsc": all(m[ch]["final_error"] <= 0.5 * n[ch]["final_error"]
+                                                      for ch in CHANNELS),
+    }
+
+
 def run_paper(params: LawParams, airframe: Airframe, dt: float = 1e-3, duration: float = 10.0,
-              theta: float = 0.5) -> tuple[dict, dict[str, OfflineRun]]:
-    """All three laws from the paper's x(0); returns (metrics document, runs)."""
-    runs = {law: simulate_paper(law, params, airframe, dt, duration) for law in LAW_NAMES}
-    metrics = {law: runs[law].metrics.as_json() for law in LAW_NAMES}
+              theta: float = 0.5, extended: bool = False) -> tuple[dict, dict[str, OfflineRun]]:
+    """The paper's three laws from its x(0) (and, `extended`, attctl's own); returns (metrics document, runs).
+    The paper's part of the document is the same with or without `extended`."""
+    laws = (*PAPER_LAWS, *(OWN_LAWS if extended else ()))
+    runs = {law: simulate_paper(law, params, airframe, dt, duration) for law in laws}
+    metrics = {law: runs[law].metrics.as_json() for law in laws}
     lyap = lyapunov_summary(params, runs["nftbsc"], theta)
     doc = {"dt": float(dt), "duration": float(duration), "laws": metrics, "lyapunov": lyap,
            "claims": claims(metrics, lyap)}
+    if extended:
+        doc["extended"] = list(OWN_LAWS)
+        doc["lyapunov_extended"] = {law: own_lyapunov_summary(params, runs[law], theta) for law in OWN_LAWS}
+        doc["claims_extended"] = {k: bool(v) for law in OWN_LAWS for k, v in own_claims(metrics, law).items()}
     return doc, runs
 
 
@@ -213,19 +252,49 @@ def plot_paper(runs: dict[str, OfflineRun], out: Path) -> list[Path]:
     return files
 
 
+def plot_smoothness(runs: dict[str, OfflineRun], own: str, out: Path) -> Path:
+    """Fig. 7 (attctl): torques and |du/dt| of NFTBSC against attctl's own law."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n, o = runs["nftbsc"], runs[own]
+    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    fig.suptitle(f"Fig. 7 (attctl) — control inputs and |du/dt|: NFTBSC vs {LAW_LABELS[own]}")
+    for i, ch in enumerate(("u2 roll", "u3 pitch", "u4 yaw")):
+        for run, label, col in ((n, LAW_LABELS["nftbsc"], "C1"), (o, LAW_LABELS[own], "C2")):
+            axes[i, 0].plot(run.t, run.u[:, i], color=col, lw=0.8, label=label)
+            du = np.abs(np.diff(run.u[:, i])) / run.dt
+            axes[i, 1].semilogy(run.t[1:], np.maximum(du, 1e-6), color=col, lw=0.6, label=label)
+        axes[i, 0].set_ylabel(f"{ch} (N·m)")
+        axes[i, 1].set_ylabel("|du/dt| (N·m/s)")
+        for ax in axes[i]:
+            ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time t (s)")
+    axes[0, 0].legend(loc="upper right")
+    fig.tight_layout()
+    p = out / "fig7_smoothness.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
 def paper_command(params: LawParams, airframe: Airframe, out: Path, dt: float, duration: float,
-                  plots: bool = True) -> dict:
-    """`attctl paper`: run, write metrics.json, summary.md and the figures; return the document."""
+                  plots: bool = True, extended: bool = False) -> dict:
+    """`attctl paper [--extended]`: run, write metrics.json, summary.md and the figures; return the document."""
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    doc, runs = run_paper(params, airframe, dt, duration)
+    doc, runs = run_paper(params, airframe, dt, duration, extended=extended)
     sim_s = time.perf_counter() - t0
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     md = summary_markdown(doc)
     (out / "summary.md").write_text(md)
     print(md)
-    print(f"simulated 3 laws × {duration:g} s at dt = {dt:g} s in {sim_s:.2f} s wall")
+    print(f"simulated {len(runs)} laws × {duration:g} s at dt = {dt:g} s in {sim_s:.2f} s wall")
     if plots:
         files = plot_paper(runs, out)
+        files += [plot_smoothness(runs, own, out) for own in doc.get("extended", [])]
         print("wrote " + ", ".join(str(f) for f in [out / "metrics.json", out / "summary.md", *files]))
     return doc

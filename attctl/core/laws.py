@@ -51,9 +51,8 @@ from attctl.core.angles import (
 )
 from attctl.core.model import Airframe, lumped_dynamics, lumped_dynamics_scalar
 
-LAW_NAMES = ("cbsc", "sftbsc", "nftbsc")
-LAW_IDS = {"cbsc": 0, "sftbsc": 1, "nftbsc": 2}  # ATC_LAW parameter values
-LAW_LABELS = {"cbsc": "CBSC", "sftbsc": "SFTBSC", "nftbsc": "Proposed (NFTBSC)"}
+#: The paper's three laws (the registry of every law, attctl's own included, is attctl.core.registry).
+PAPER_LAWS = ("cbsc", "sftbsc", "nftbsc")
 
 #: |z1| (rad) below which SFTBSC's φ′ is evaluated at this floor. φ′ = a|z|^(a−1)
 #: is infinite at z = 0 exactly; the floor keeps the output finite (the
@@ -151,12 +150,17 @@ class LawParams:
 
     k1, k2: positive gains (1/s); exponent: a = 2s − 1 (dimensionless, odd/odd
     in (0,1)); smoothing_width: l of eq. (11) in rad (not the arm length).
+    attctl's own SNFTBSC (attctl.core.snftbsc) also uses smooth_eps: ε of its regularised
+    powers (rad for z1, rad/s for z2) and observer_bw: ω_o of its disturbance observer (rad/s,
+    0 = no observer); the paper's laws ignore both.
     """
 
     k1: float = 2.0
     k2: float = 2.0
     exponent: Fraction = Fraction(1, 7)
     smoothing_width: float = 0.1
+    smooth_eps: float = 0.1
+    observer_bw: float = 12.0
 
     @property
     def a(self) -> float:
@@ -224,7 +228,7 @@ def shaping(law: str, z: np.ndarray, a: float, width: float) -> tuple[np.ndarray
             dphi = safe ** (a - 1.0) * (a * gate + 2.0 * xe)
         # Non-finite only when |z| is so small that |z|^(a−1) overflows: φ′ → 0 there.
         return phi, np.where(nz & np.isfinite(dphi), dphi, 0.0)
-    raise KeyError(f"unknown law {law!r}; choose one of {', '.join(LAW_NAMES)}")
+    raise KeyError(f"unknown law {law!r}; choose one of {', '.join(PAPER_LAWS)}")
 
 
 def _shape_cbsc(z: float, a: float, width: float) -> tuple[float, float]:
@@ -273,7 +277,7 @@ def shaping_scalar(law: str, z: float, a: float, width: float) -> tuple[float, f
     try:
         fn = _SHAPES_SCALAR[law]
     except KeyError:
-        raise KeyError(f"unknown law {law!r}; choose one of {', '.join(LAW_NAMES)}") from None
+        raise KeyError(f"unknown law {law!r}; choose one of {', '.join(PAPER_LAWS)}") from None
     return fn(z, a, width)
 
 
@@ -319,8 +323,8 @@ class BacksteppingLaw:
     """
 
     def __init__(self, name: str, params: LawParams, airframe: Airframe) -> None:
-        if name not in LAW_NAMES:
-            raise KeyError(f"unknown law {name!r}; choose one of {', '.join(LAW_NAMES)}")
+        if name not in PAPER_LAWS:
+            raise KeyError(f"unknown law {name!r}; choose one of {', '.join(PAPER_LAWS)}")
         self.name = name
         self.params = params
         self.airframe = airframe
@@ -351,8 +355,8 @@ class ScalarBacksteppingLaw:
     vectors are tuples of three floats (roll, pitch, yaw)."""
 
     def __init__(self, name: str, params: LawParams, airframe: Airframe) -> None:
-        if name not in LAW_NAMES:
-            raise KeyError(f"unknown law {name!r}; choose one of {', '.join(LAW_NAMES)}")
+        if name not in PAPER_LAWS:
+            raise KeyError(f"unknown law {name!r}; choose one of {', '.join(PAPER_LAWS)}")
         self.name = name
         self.params = params
         self.airframe = airframe
@@ -470,23 +474,6 @@ class ScalarEulerKinematicsLaw:
         fb = lumped_dynamics_scalar(rates[0], rates[1], rates[2], J, drag, jr_or, self.signed_drag)
         tau = (J[0] * (wd[0] - fb[0]), J[1] * (wd[1] - fb[1]), J[2] * (wd[2] - fb[2]))
         return LawOutput(tau, out.z1, out.z2)
-
-
-# ---------------------------------------------------------------------------
-# Registry
-# ---------------------------------------------------------------------------
-
-
-def make_law(name: str, params: LawParams, airframe: Airframe, *, scalar: bool = False,
-             kinematics: str = "paper", signed_drag: bool = True) -> Law:
-    """The law called `name` in the array (default) or scalar form; `kinematics="euler"` wraps it in
-    the Euler-kinematics mapping (with the body's drag signed when `signed_drag`)."""
-    law: Law = (ScalarBacksteppingLaw if scalar else BacksteppingLaw)(name, params, airframe)
-    if kinematics == "euler":
-        law = (ScalarEulerKinematicsLaw if scalar else EulerKinematicsLaw)(law, airframe, signed_drag)
-    elif kinematics != "paper":
-        raise ValueError(f"kinematics {kinematics!r}: expected 'paper' or 'euler'")
-    return law
 
 
 def as_vec3(v: Sequence[float]) -> Vec3:

@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from attctl.config import AttctlConfig, ConfigError, load_config
-from attctl.core.laws import LAW_NAMES
+from attctl.core.registry import LAW_NAMES
 from attctl.demo.orchestration import DemoError, Interrupted, SignalGate, fly
 from attctl.demo.report import metrics_document, plot_flights, summary_table
 

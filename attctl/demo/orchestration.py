@@ -23,7 +23,7 @@ from typing import TextIO
 import numpy as np
 
 from attctl import procs
-from attctl.core.laws import LAW_LABELS
+from attctl.core.registry import LAW_LABELS
 from attctl.demo.recording import Flight, RecordTail, load_record
 
 #: Wall seconds allowed for the first state row (both processes up and talking).

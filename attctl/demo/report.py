@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from attctl.core.laws import LAW_LABELS
 from attctl.core.metrics import CHANNELS, MetricsAccumulator
+from attctl.core.registry import LAW_LABELS
 from attctl.demo.recording import Flight
 
 
@@ -77,7 +77,7 @@ def summary_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
-COLORS = {"cbsc": "C0", "sftbsc": "C3", "nftbsc": "C1"}
+COLORS = {"cbsc": "C0", "sftbsc": "C3", "nftbsc": "C1", "snftbsc": "C2"}
 
 
 def _axes3(plt: Any, title: str, ylabel: str) -> tuple[Any, Any]:

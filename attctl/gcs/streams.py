@@ -17,6 +17,7 @@ from attctl import mavlink_io as mio
 from attctl.config import STREAMS
 from attctl.core.angles import euler_to_quat_scalar
 from attctl.core.laws import Reference
+from attctl.core.lyapunov import LyapunovSample
 
 MAV = mio.MAV
 Vec3 = tuple[float, float, float]
@@ -36,7 +37,7 @@ class Snapshot:
     collective thrust / its maximum; controls the four normalised rotor commands; torque_cmd / torque
     the law's demand and what the rotors realise (N·m); healthy: vehicle state fresh and no failsafe;
     prearm_ok: arming would be allowed now; load_permille: loop compute time / period × 1000;
-    errors: inputs refused so far.
+    errors: inputs refused so far; lyapunov: the live Lyapunov certificate (None for laws without one).
     """
 
     uptime_s: float
@@ -52,6 +53,7 @@ class Snapshot:
     prearm_ok: bool
     load_permille: int
     errors: int
+    lyapunov: LyapunovSample | None = None
 
     @property
     def time_boot_ms(self) -> int:
@@ -99,6 +101,18 @@ def _debug_vect(s: Snapshot) -> list[Message]:
             ("debug_vect", (b"TORQUE", tu, *(float(v) for v in s.torque)))]
 
 
+def _lyapunov(s: Snapshot) -> list[Message]:
+    """NAMED_VALUE_FLOAT LYAP_V_R/P/Y (V per axis), LYAP_REG (the region's bound), LYAP_IN (bit i: axis i in it)."""
+    ly = s.lyapunov
+    if ly is None:
+        return []
+    tb = s.time_boot_ms
+    bits = sum(1 << i for i in range(3) if ly.in_region[i])
+    return [("named_value_float", (tb, name, float(v))) for name, v in
+            ((b"LYAP_V_R", ly.V[0]), (b"LYAP_V_P", ly.V[1]), (b"LYAP_V_Y", ly.V[2]), (b"LYAP_REG", ly.V_region),
+             (b"LYAP_IN", bits))]
+
+
 BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "heartbeat": _heartbeat,
     "sys_status": _sys_status,
@@ -107,6 +121,7 @@ BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "servo_output_raw": _servo_output_raw,
     "actuator_output_status": _actuator_output_status,
     "debug_vect": _debug_vect,
+    "lyapunov": _lyapunov,
 }
 assert set(BUILDERS) == {sp.name for sp in STREAMS}, "every stream of attctl.config.STREAMS needs a builder"
 

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from attctl.config import ConfigError, build, merge, parse_set, read_yaml
-from attctl.core.laws import LAW_NAMES
+from attctl.core.registry import LAW_NAMES
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
 from sitl.montecarlo.report import plot_study, summarise, summary_markdown, write_results
 from sitl.montecarlo.study import run_study

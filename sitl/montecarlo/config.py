@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from attctl.config import AirframeConfig, field_
-from attctl.core.laws import LAW_NAMES, LawParams, parse_exponent
+from attctl.core.laws import PAPER_LAWS, LawParams, parse_exponent
 from attctl.core.model import GRAVITY
+from attctl.core.registry import LAW_NAMES
 
 #: The embedded defaults spelled out as YAML (`attctl montecarlo -c`; tests keep it equal to
 #: MonteCarloConfig()).
@@ -194,16 +195,20 @@ class DrawsConfig:
 
 @dataclass(frozen=True)
 class GainsConfig:
-    """Gains shared by the three laws (the paper's section IV values)."""
+    """Gains shared by the laws (the paper's section IV values); smooth_eps and observer_bandwidth are
+    attctl's own SNFTBSC's (attctl.core.snftbsc), the paper's laws ignore them."""
 
     k1: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="1/s")
     k2: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="1/s")
     exponent: str = field_("1/7", check=parse_exponent, doc="a = 2s-1, ratio of odd integers in (0,1)")
     smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
+    smooth_eps: float = field_(0.1, lo=1e-3, hi=10.0, doc="SNFTBSC: ε of the regularised powers, rad / rad/s")
+    observer_bandwidth: float = field_(12.0, lo=0.0, hi=200.0, doc="SNFTBSC: observer bandwidth, rad/s")
 
     def law_params(self) -> LawParams:
         """The laws' parameters (attctl.core.laws.LawParams)."""
-        return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width)
+        return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width, self.smooth_eps,
+                         self.observer_bandwidth)
 
 
 @dataclass(frozen=True)
@@ -222,7 +227,8 @@ class MonteCarloConfig:
     """`attctl montecarlo` (configs/montecarlo.yaml)."""
 
     runs: int = field_(1000, lo=1, hi=10_000_000, doc="runs per law")
-    laws: list[str] = field_(list(LAW_NAMES), choices=LAW_NAMES, doc="laws to compare")
+    laws: list[str] = field_(list(PAPER_LAWS), choices=LAW_NAMES, doc="laws to compare (the paper's three by "
+                                                                      "default; snftbsc is attctl's own)")
     seed: int = field_(20260101, lo=0, hi=2**63 - 1, doc="root seed")
     batch_size: int = field_(2500, lo=1, hi=200_000, doc="runs per batch (part of the study's identity)")
     duration: float = field_(10.0, lo=0.1, hi=600.0, doc="horizon, s")

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from attctl.config import to_dict
-from attctl.core.laws import LAW_LABELS
 from attctl.core.metrics import CHANNELS, METRIC_NAMES
+from attctl.core.registry import LAW_LABELS
 from sitl.montecarlo.config import DRAW_SPECS, MonteCarloConfig
 from sitl.montecarlo.draws import Draws
 from sitl.montecarlo.simulation import RUN_METRICS

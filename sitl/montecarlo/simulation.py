@@ -1,7 +1,7 @@
 """The batched closed loop of the Monte Carlo study: one numpy array over a batch of runs.
 
 A control step (`simulate_group`) is: measured state (true + noise, `SensorNoise`) →
-`attctl.core.laws.law_torque` (nominal model, `LawStage`) → output delay (`DelayLine`)
+the law (`attctl.core.registry.make_law`, array form, nominal model; `LawStage`) → output delay (`DelayLine`)
 → eq. (4) allocation (`Allocation`, `attctl.core.allocation.Mixer`) → rotor lag
 (`RotorLagStage`, `attctl.core.rotors.RotorLag`) → `sitl.plant.paper_step` (RK4,
 torque held) → divergence check (`DivergenceGuard`) →
@@ -33,10 +33,11 @@ import numpy as np
 
 from attctl.core.allocation import Mixer, wrench
 from attctl.core.angles import wrap_angle
-from attctl.core.laws import law_torque
+from attctl.core.laws import AttitudeState, Reference
 from attctl.core.metrics import MetricsAccumulator
 from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
+from attctl.core.registry import make_law
 from attctl.core.rotors import RotorLag
 from sitl.montecarlo.config import MonteCarloConfig
 from sitl.montecarlo.draws import CounterNoise, Draws
@@ -101,27 +102,27 @@ class SensorNoise:
 
 
 class LawStage:
-    """The law on the measured state with the NOMINAL model along the section IV references."""
+    """The law (array form, `attctl.core.registry.make_law`; one instance per group, so a law with an
+    observer keeps one state per run) on the measured state with the NOMINAL model (what the law knows)
+    along the section IV references, at control-clock time t_k = k·dt."""
 
     def __init__(self, law: str, cfg: MonteCarloConfig, af: Airframe, ts: np.ndarray,
                  noise: SensorNoise | None) -> None:
-        self.law = law
-        self.lp = cfg.gains.law_params()
-        self.j0, self.k0 = af.inertia_array, af.drag_array  # nominal: what the law knows
-        self.jr0, self.om0 = af.rotor_inertia, af.residual_rotor_speed
+        self.law = make_law(law, cfg.gains.law_params(), af)
+        self.ts = ts
         self.ref, self.ref_rate, self.ref_acc, _ = paper_trajectory(ts)
         self.noise = noise
 
     def step(self, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Torque command u (B, 3), N·m, at step k, and the true z1 (B, 3), rad."""
         ref, noise = self.ref[k], self.noise
+        r = Reference(ref, self.ref_rate[k], self.ref_acc[k])
+        t = float(self.ts[k])
         if noise is not None:
             meas = noise.measure(x, k)
-            u, _, _ = law_torque(self.law, meas[:, :3], meas[:, 3:], ref, self.ref_rate[k], self.ref_acc[k],
-                                 self.lp, self.j0, self.k0, self.jr0, self.om0)
+            u, _, _ = self.law.step(t, AttitudeState(meas[:, :3], meas[:, 3:]), r)
             return u, noise.true_error(x, ref)
-        u, z1, _ = law_torque(self.law, x[:, :3], x[:, 3:], ref, self.ref_rate[k], self.ref_acc[k], self.lp,
-                              self.j0, self.k0, self.jr0, self.om0)
+        u, z1, _ = self.law.step(t, AttitudeState(x[:, :3], x[:, 3:]), r)
         return u, z1
 
 

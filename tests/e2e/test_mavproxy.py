@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from testkit import PY, Harness
 
+from attctl.params import PARAMS
+
 pexpect = pytest.importorskip("pexpect")
 MAVPROXY = Path(PY).parent / "mavproxy.py"
 
@@ -42,7 +44,7 @@ def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
     try:
         c.expect("Detected vehicle 1:1")
         c.sendline("set param_ftp False")
-        c.expect("Received 19 parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
+        c.expect(f"Received {len(PARAMS)} parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
         c.sendline("param fetch")
         c.expect("Requested parameter list")
         c.sendline("param show ATC_*")

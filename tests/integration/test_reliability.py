@@ -41,6 +41,7 @@ from testkit import (
 )
 
 from attctl import procs
+from attctl.params import PARAMS
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2
@@ -181,7 +182,7 @@ class Packets:
             return "ack_other", self.pack(msg)
         # kind 8: parameter reads of unknown names / hostile indices, SET_MODE to unknown modes
         if r.random() < 0.5:
-            idx = int(self.pick((-1, 19, 200, 32767, -32768)))
+            idx = int(self.pick((-1, len(PARAMS), 200, 32767, -32768)))  # -1 reads by (unknown) name; past the end
             msg = m.param_request_read_encode(1, 1, b"NOPE_" + bytes([65 + int(r.integers(26))]), idx)
             return "param_unknown", self.pack(msg)
         return "set_mode_unknown", self.pack(m.set_mode_encode(1, 1, int(self.pick((7, 99, 255, 0xFFFFFFFF,

@@ -13,17 +13,17 @@ import numpy as np
 import pytest
 
 from attctl.core.laws import (
-    LAW_NAMES,
+    PAPER_LAWS,
     AttitudeState,
     LawParams,
     Reference,
     law_torque,
-    make_law,
     parse_exponent,
     shaping,
 )
 from attctl.core.model import Airframe, lumped_dynamics
 from attctl.core.reference import paper_trajectory
+from attctl.core.registry import make_law
 
 # Section IV values, spelled out (not read from attctl).
 JXX, JYY, JZZ = 3.83e-3, 3.67e-3, 7.32e-3  # kg·m²
@@ -90,7 +90,7 @@ STATES = [
 ]
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 @pytest.mark.parametrize("state", STATES)
 def test_torque_matches_hand_derivation(law: str, state) -> None:
     got = torque(law, *state)
@@ -98,7 +98,7 @@ def test_torque_matches_hand_derivation(law: str, state) -> None:
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_torque_hand_derivation_other_gains(law: str) -> None:
     params = LawParams(k1=3.5, k2=0.7, exponent=Fraction(3, 5), smoothing_width=0.25)
     state = STATES[1]
@@ -113,7 +113,7 @@ def test_cbsc_literal_value() -> None:
     np.testing.assert_allclose(u, [-0.5 * 3.83e-3, 0.0, 0.0], atol=1e-18)
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_lumped_dynamics_signs_in_torque(law: str) -> None:
     """On the reference (z1 = z2 = 0) u = J(−f + ξ̈_d): the torque cancels f_ξ term by term.
 
@@ -155,7 +155,7 @@ def test_batch_equals_rows() -> None:
     n = 64
     ang, rate = rng.uniform(-3, 3, (n, 3)), rng.uniform(-5, 5, (n, 3))
     ref, rr, ra = rng.uniform(-3, 3, (n, 3)), rng.uniform(-2, 2, (n, 3)), rng.uniform(-5, 5, (n, 3))
-    for law in LAW_NAMES:
+    for law in PAPER_LAWS:
         ub, z1b, z2b = law_torque(law, ang, rate, ref, rr, ra, LawParams(), INERTIA, DRAG, JR, OMEGA_R)
         assert ub.shape == (n, 3)
         for k in range(0, n, 7):
@@ -166,7 +166,7 @@ def test_batch_equals_rows() -> None:
 def test_registry_and_step() -> None:
     af = Airframe(inertia=(JXX, JYY, JZZ), drag=(K4, K5, K6), rotor_inertia=JR, residual_rotor_speed=OMEGA_R)
     s = STATES[0]
-    for name in LAW_NAMES:
+    for name in PAPER_LAWS:
         law = make_law(name, LawParams(), af)
         law.reset()
         out = law.step(1.25, AttitudeState(np.array(s[0]), np.array(s[1])), Reference(*(np.array(v) for v in s[2:])))
@@ -189,7 +189,7 @@ def _alpha_dot_from_torque(law: str, ang, rate, ref, rr, ra, params: LawParams) 
     return u / INERTIA + f + z1 + params.k2 * psi
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_alpha_dot_matches_finite_difference(law: str) -> None:
     params = LawParams()
     offset = np.array([0.4, -0.35, 0.3])  # keeps z1 in [0.2, 0.6], [−0.55, −0.15], [0.1, 0.5]
@@ -212,7 +212,7 @@ def test_alpha_dot_matches_finite_difference(law: str) -> None:
     np.testing.assert_allclose(analytic, fd, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_shaping_derivative_matches_finite_difference(law: str) -> None:
     a, width = 3 / 7, 0.2
     z = np.concatenate([np.linspace(-2.5, -0.02, 40), np.linspace(0.02, 2.5, 40)])

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from attctl.core.laws import LAW_NAMES, LawParams, shaping
+from attctl.core.laws import PAPER_LAWS, LawParams, shaping
 from attctl.core.lyapunov import (
     V_dot_bound,
     bound_M,
@@ -33,7 +33,7 @@ AIRFRAME = Airframe()
 
 @pytest.fixture(scope="module")
 def runs() -> dict[str, OfflineRun]:
-    return {law: simulate_paper(law, PARAMS, AIRFRAME, dt=1e-3, duration=10.0) for law in LAW_NAMES}
+    return {law: simulate_paper(law, PARAMS, AIRFRAME, dt=1e-3, duration=10.0) for law in PAPER_LAWS}
 
 
 # ---------------------------------------------------------------------------
@@ -83,7 +83,7 @@ def test_lemma1_inequality_on_a_grid() -> None:
 # ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_every_law_converges(runs, law: str) -> None:
     run = runs[law]
     np.testing.assert_allclose(run.x[0], PAPER_X0)
@@ -141,7 +141,7 @@ def test_nftbsc_reaches_lemma2_region_within_bound(runs) -> None:
 
 def test_sftbsc_peaks_and_nftbsc_smooth(runs) -> None:
     """Section IV's claims on the inputs: SFTBSC has sharp peaks, NFTBSC's inputs stay small."""
-    pk = {law: runs[law].metrics.result()["u_peak"] for law in LAW_NAMES}
+    pk = {law: runs[law].metrics.result()["u_peak"] for law in PAPER_LAWS}
     assert (pk["sftbsc"] > 5 * pk["nftbsc"]).all()
-    du = {law: runs[law].metrics.result()["du_peak"] for law in LAW_NAMES}
+    du = {law: runs[law].metrics.result()["du_peak"] for law in PAPER_LAWS}
     assert (du["sftbsc"] > 10 * du["nftbsc"]).all()

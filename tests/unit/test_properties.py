@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from attctl.core.allocation import Mixer
-from attctl.core.laws import LAW_NAMES, LawParams, law_torque
+from attctl.core.laws import PAPER_LAWS, LawParams, law_torque
 
 SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -37,7 +37,7 @@ def exponents(draw) -> Fraction:
 
 @SETTINGS
 @given(
-    law=st.sampled_from(LAW_NAMES),
+    law=st.sampled_from(PAPER_LAWS),
     ang=vec3(finite(-math.pi, math.pi), finite(-math.pi, math.pi), finite(-math.pi, math.pi)),
     rate=vec3(finite(-50, 50), finite(-50, 50), finite(-50, 50)),
     ref=vec3(finite(-math.pi, math.pi), finite(-math.pi, math.pi), finite(-math.pi, math.pi)),

@@ -21,7 +21,7 @@ from attctl.core.allocation import Mixer, ScalarMixer
 from attctl.core.angles import wrap_angle
 from attctl.core.angles import wrap_angle_scalar as wrap
 from attctl.core.laws import (
-    LAW_NAMES,
+    PAPER_LAWS,
     SFTBSC_Z_FLOOR,
     AttitudeState,
     LawParams,
@@ -116,9 +116,9 @@ def _random_states(rng: np.random.Generator, n: int) -> tuple[np.ndarray, ...]:
 
 
 @pytest.mark.parametrize("params", PARAM_SETS, ids=PARAM_IDS)
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_law_matches_vectorised_core_on_random_states(law: str, params: LawParams) -> None:
-    rng = np.random.default_rng(7 + LAW_NAMES.index(law))
+    rng = np.random.default_rng(7 + PAPER_LAWS.index(law))
     ang, rates, ra, rr, racc = _random_states(rng, 1500)
     with np.errstate(all="ignore"):
         u, z1, z2 = _vec(law, params, ang, rates, ra, rr, racc)
@@ -131,7 +131,7 @@ def test_law_matches_vectorised_core_on_random_states(law: str, params: LawParam
     assert np.isfinite(u).all()  # finite states → finite torques (including z1 = 0 exactly)
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_law_near_zero_error_cases(law: str) -> None:
     """z1 exactly 0 and ±1e-12 on every channel: SFTBSC's φ′ floor, NFTBSC's φ′(0) = 0."""
     params = LawParams()
@@ -147,7 +147,7 @@ def test_law_near_zero_error_cases(law: str) -> None:
         assert np.isfinite(got[0]).all()
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_law_non_finite_state_gives_non_finite_exactly_where_the_core_does(law: str) -> None:
     fast = ScalarLaw(law, LawParams(), AF)
     cases = [((np.nan, 0.1, 0.2), (0.0, 0.0, 0.0)), ((0.1, 0.2, 0.3), (np.inf, 0.0, 0.0)),
@@ -164,7 +164,7 @@ finite = st.floats(-20.0, 20.0, allow_nan=False)
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.sampled_from(LAW_NAMES), st.lists(finite, min_size=15, max_size=15),
+@given(st.sampled_from(PAPER_LAWS), st.lists(finite, min_size=15, max_size=15),
        st.sampled_from([0.0, 1e-12, -1e-12, 1e-3, None]))
 def test_law_matches_core_property(law: str, xs: list[float], dz: float | None) -> None:
     ang, rates, ra, rr, racc = (tuple(xs[i:i + 3]) for i in range(0, 15, 3))
@@ -370,7 +370,7 @@ def _fly_scalar(law: str, params: LawParams, dt: float, n: int, x0: np.ndarray) 
     return z1s, us
 
 
-@pytest.mark.parametrize("law", LAW_NAMES)
+@pytest.mark.parametrize("law", PAPER_LAWS)
 def test_paper_run_with_scalar_law_gives_the_same_errors(law: str) -> None:
     """The paper run (10 s at 1 ms) of sitl.experiments: the scalar law evaluated at every recorded state gives
     the recorded torque to rounding, and re-flying the loop with it gives the same z1 to 1e-9.
@@ -433,3 +433,33 @@ def test_hold_tick_chain_matches_vectorised_chain() -> None:
         x_f = paper_step(x_f, np.array(tq), plant, dt)
     np.testing.assert_allclose(x_f, x_v, rtol=1e-9, atol=1e-9)
     assert sat_seen > 0  # the initial transient saturates: the flag path is compared too
+
+
+# ------------------------------------------------------------------------ attctl's own law (stateful)
+
+
+@pytest.mark.parametrize("params", [LawParams(), LawParams(k1=3.0, k2=1.0, exponent=Fraction(3, 5), smooth_eps=0.02,
+                                                           observer_bw=40.0), LawParams(observer_bw=0.0)],
+                         ids=["default", "other", "no_observer"])
+def test_snftbsc_scalar_equals_array_along_a_sequence(params: LawParams) -> None:
+    """Both forms fed the same (hostile) state sequence — random, near-zero errors, a repeated time, a
+    non-finite rate, a reset — give the same torques, errors and observer states to rounding."""
+    from attctl.core.snftbsc import ScalarSNFTBSCLaw, SNFTBSCLaw
+
+    rng = np.random.default_rng(17)
+    ang, rates, ra, rr, racc = _random_states(rng, 600)
+    arr, sca = SNFTBSCLaw(params, AF), ScalarSNFTBSCLaw(params, AF)
+    t = 0.0
+    for i in range(len(ang)):
+        t += 0.0 if i == 300 else (0.001 if i % 50 else 0.004)  # a repeat, and coarser steps
+        r = rates[i].copy()
+        if i == 400:
+            r[1] = np.nan
+        if i == 500:
+            arr.reset()
+            sca.reset()
+        a = arr.step(t, AttitudeState(ang[i], r), Reference(ra[i], rr[i], racc[i]))
+        s = sca.step(t, AttitudeState(tuple(ang[i]), tuple(r)), Reference(tuple(ra[i]), tuple(rr[i]), tuple(racc[i])))
+        _close([s.z1], [a.z1], f"z1 step {i}")
+        _close([s.torque], [a.torque], f"u step {i}")
+        _close([sca.d_hat], [arr.d_hat], f"d_hat step {i}")

@@ -75,6 +75,7 @@ class Decision(NamedTuple):
 
 
 NO_CHANGE = Decision()
+RESET_REFERENCE = Decision(reset_reference=True)
 
 
 class Commander:
@@ -162,7 +163,7 @@ class Commander:
             self.auto_arm_pending = False
             d = self.arm(True, "auto_arm")
             return d._replace(reset_reference=True)
-        return Decision(reset_reference=reset)
+        return RESET_REFERENCE if reset else NO_CHANGE
 
     def check_setpoint(self, t: float, setpoint_t: float | None, timeout: float) -> Decision:
         """OFFBOARD setpoint stream lost (last setpoint older than `timeout` s at t) or back."""

@@ -28,6 +28,7 @@ from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
 from attctl.core.reference import FilterParams
 from attctl.core.registry import LAW_NAMES
+from attctl.loop import TIMING_MODES
 
 T = TypeVar("T")
 
@@ -332,9 +333,15 @@ class ControllerConfig:
     rate_hz: float = field_(1000.0, lo=250.0, hi=2000.0, doc="control rate, Hz")
     lockstep: bool = field_(True, doc="tick on the SITL's state messages (sim time)")
     realtime_priority: int = field_(0, lo=0, hi=99, doc="SCHED_FIFO priority, 0 = off")
-    spin_us: float = field_(0.0, lo=0.0, hi=2000.0,
-                            doc="real time: busy-wait this long before each deadline instead of sleeping "
-                                "(lower lateness for more CPU); 0 = always sleep")
+    timing: str = field_("hybrid", choices=TIMING_MODES,
+                         doc="real time: sleep (block until the deadline) | hybrid (block, then busy-wait the last "
+                             "spin_us) | spin (busy-wait the whole period: a dedicated core, with cpu_affinity)")
+    spin_us: float = field_(300.0, lo=0.0, hi=2000.0,
+                            doc="real time, hybrid: busy-wait this long before each deadline instead of sleeping "
+                                "(lower lateness for more CPU)")
+    lockstep_spin_us: float = field_(500.0, lo=0.0, hi=20000.0,
+                                     doc="lockstep: busy-poll the sim link this long for the vehicle's answer before "
+                                         "blocking (its wake-up costs ~80 us); only while answers come that fast")
     cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
 
     def law_params(self) -> LawParams:

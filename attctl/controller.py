@@ -145,10 +145,11 @@ class AttitudeController:
             thrust = self.hover_thrust
         w, u1, tau, sat = self.mixer.allocate(thrust, u)
         wm = self.w_max
-        c = (w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm)
-        if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in c):  # never emitted
-            self.counters["nonfinite_output"] += 1
-            c = (0.0, 0.0, 0.0, 0.0)
+        c0, c1, c2, c3 = w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm
+        if not (0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0):  # NaN fails too
+            self.counters["nonfinite_output"] += 1  # never emitted
+            c0 = c1 = c2 = c3 = 0.0
+        c = (c0, c1, c2, c3)
         return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat, lyap)
 
     def idle(self, last: TickOutput, armed: bool) -> TickOutput:

@@ -16,7 +16,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from attctl import mavlink_io as mio
-from attctl.commander import Commander, Decision
+from attctl.commander import NO_CHANGE, Commander, Decision
 from attctl.controller import AttitudeController, TickOutput
 from attctl.core.laws import AttitudeState
 from attctl.events import EventSink, InjectedFault, Result, Severity
@@ -129,9 +129,13 @@ class Flight:
         self.t_last = t
         live = self.params.live
         self.controller.configure(live)
-        self.apply(c.on_tick(t, st is not None), now)
+        d = c.on_tick(t, st is not None)
+        if d is not NO_CHANGE:
+            self.apply(d, now)
         sp = self.setpoint
-        self.apply(c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout), now)
+        d = c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout)
+        if d is not NO_CHANGE:
+            self.apply(d, now)
         if st is not None and c.failsafe is None:
             assert c.mode_entry_t is not None
             out = self.controller.update(t, dt, AttitudeState(st.angles, st.rates), c.effective_mode,

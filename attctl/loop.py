@@ -6,6 +6,12 @@ tick runs so late that whole periods were missed they are counted as
 overruns and skipped (the loop re-phases instead of bursting). `RollingStats`
 keeps the last N samples in a preallocated ring for p50/p99/max.
 
+`Waiter` is how the loop waits for its sockets: a bounded busy-poll (`spin_first`:
+catch a lockstep answer without paying the cross-process wake-up of a blocking
+call, ~80 µs here against ~7 µs spinning), a blocking `select` for the rest, and a
+busy-wait before a real-time deadline (`spin_last`: the sleep's wake-up jitter
+never reaches the tick). `TIMING_MODES` are the real-time policies built on it.
+
 The lockstep driver needs no clock: the daemon ticks once per state message,
 on sim time; see attctl/service.py.
 """
@@ -13,8 +19,10 @@ on sim time; see attctl/service.py.
 from __future__ import annotations
 
 import os
+import select
+import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -93,6 +101,56 @@ class FixedRateClock:
             self.overruns += missed
             self.k += missed
         return late
+
+
+#: Real-time waiting policies (controller.timing): sleep — block until the deadline; hybrid — block, then
+#: busy-wait the last controller.spin_us before it; spin — busy-wait the whole period (a dedicated core).
+TIMING_MODES = ("sleep", "hybrid", "spin")
+
+
+class Waiter:
+    """Wait for any of `socks` to be readable, or a timeout: spin, block, spin (see the module docstring)."""
+
+    def __init__(self, socks: Sequence[socket.socket], clock: Callable[[], float] = time.monotonic) -> None:
+        self.socks = list(socks)
+        self.clock = clock
+        self._poll = select.poll()
+        for s in self.socks:
+            self._poll.register(s, select.POLLIN)
+        self.spin_hits = 0  # waits answered while spinning first
+        self.blocks = 0  # waits that had to block
+
+    def _spin(self, until: float) -> list[int]:
+        poll, clock = self._poll.poll, self.clock
+        while True:
+            ev = poll(0)
+            if ev:
+                return [fd for fd, _ in ev]
+            if clock() >= until:
+                return []
+
+    def wait(self, timeout: float, spin_first: float = 0.0, spin_last: float = 0.0) -> list[int]:
+        """File descriptors readable within `timeout` s ([] when it passed): busy-poll for `spin_first` s,
+        block until `spin_last` s before the timeout, busy-poll the rest."""
+        start = self.clock()
+        end = start + max(0.0, timeout)
+        if spin_first > 0.0:
+            ready = self._spin(min(end, start + spin_first))
+            if ready:
+                self.spin_hits += 1
+                return ready
+        block = end - spin_last - self.clock()
+        if block > 0.0:
+            try:
+                r, _, _ = select.select(self.socks, [], [], block)
+            except InterruptedError:
+                r = []
+            if r:
+                self.blocks += 1
+                return [s.fileno() for s in r]
+        if spin_last > 0.0:
+            return self._spin(end)
+        return []
 
 
 def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None]) -> None:

@@ -148,6 +148,17 @@ class UdpLink:
             except OSError:
                 self.send_errors += 1
 
+    def send_remote(self, data: bytes, now: float) -> None:
+        """Send one datagram to the configured remote (an 'out' link that answers nobody else: no target
+        list to build, the per-tick path of the sim link), else to every target."""
+        if self.remote is not None and not self.reply_to_peers:
+            try:
+                self.sock.sendto(data, self.remote)
+            except OSError:
+                self.send_errors += 1
+        else:
+            self.send(data, now)
+
     def close(self) -> None:
         self.sock.close()
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import select
 import time
 import traceback
 from collections.abc import Callable
@@ -45,7 +44,7 @@ from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
 from attctl.gcs.streams import StreamScheduler
 from attctl.logs import level_of, log
-from attctl.loop import FixedRateClock, LoopStats, apply_realtime
+from attctl.loop import FixedRateClock, LoopStats, Waiter, apply_realtime
 from attctl.param_store import ParamStore, ParamStoreError, default_path
 from attctl.params import LiveSettings
 from attctl.recorder import StateRecorder
@@ -129,6 +128,7 @@ class Daemon:
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
         self.notifier = Notifier()
+        self._spin_hit = True  # the last lockstep answer arrived while spinning
         self.running = True
         self.opened = False
         self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
@@ -269,6 +269,18 @@ class Daemon:
         log("ready " + json.dumps(ready))
         self.notifier.ready(f"flying, sysid {self.sysid}")
 
+    def _wait_policy(self, clk: FixedRateClock | None, now: float, timeout: float) -> tuple[float, float]:
+        """(spin_first, spin_last) for the next wait (attctl.loop.Waiter)."""
+        c = self.cfg.controller
+        if clk is None:  # lockstep: spin for the answer while answers come fast; a paced run barely spins
+            window = c.lockstep_spin_us * 1e-6
+            return (window if self._spin_hit else min(window, 50e-6)), 0.0
+        if c.timing == "spin":
+            return 0.0, timeout
+        if c.timing == "hybrid":
+            return 0.0, min(timeout, c.spin_us * 1e-6)
+        return 0.0, 0.0
+
     def _loop(self) -> None:
         cfg = self.cfg
         apply_realtime(cfg.controller.realtime_priority, list(cfg.controller.cpu_affinity), log)
@@ -277,43 +289,37 @@ class Daemon:
         now = self.clock()
         self.sim.send_heartbeat(now, rep.heartbeat_args())
         self.gcs.broadcast(now, "heartbeat", *rep.heartbeat_args())
-        socks = [self.sim.sock, *(lk.udp.sock for lk in self.gcs if lk.udp is not None)]
-        gcs_socks = set(socks[1:])
+        gcs_socks = [lk.udp.sock for lk in self.gcs if lk.udp is not None]
+        waiter = Waiter([self.sim.sock, *gcs_socks], self.clock)
+        sim_fd, gcs_fds = self.sim.sock.fileno(), {s.fileno() for s in gcs_socks}
         clk = None if fl.lockstep else FixedRateClock(cfg.controller.rate_hz, self.clock)
         deadline_wall = None if self.max_wall is None else now + self.max_wall
-        spin = cfg.controller.spin_us * 1e-6
+        next_house = now  # housekeeping: state age, streams, watchdog — at their due times, ≥ every 5 ms
         while self.running:
             now = self.clock()
             if deadline_wall is not None and now >= deadline_wall:
                 break
-            if clk is not None:
-                ttd = clk.time_to_deadline()
-                if 0.0 < ttd <= spin:  # the last stretch before the deadline: spin, don't sleep
-                    while clk.time_to_deadline() > 0.0:
-                        pass
-                    ttd = 0.0
-                timeout = max(0.0, ttd - spin)
-            else:
-                timeout = 0.02
-            timeout = min(timeout, max(0.0, rep.scheduler.next_time(self.params.live.streams, now) - now), 0.02)
-            try:
-                readable, _, _ = select.select(socks, [], [], timeout)
-            except InterruptedError:
-                continue
+            timeout = min(next_house - now, 0.02 if clk is None else clk.next_deadline - now)
+            spin_first, spin_last = self._wait_policy(clk, now, max(0.0, timeout))
+            hits = waiter.spin_hits
+            ready = waiter.wait(timeout, spin_first, spin_last)
             now = self.clock()
-            if self.sim.sock in readable:
+            if sim_fd in ready:
+                self._spin_hit = waiter.spin_hits > hits
                 for st in self.sim.poll(now, fl.state_timeout()):
                     fl.on_state(st, now)
-            if clk is not None and clk.time_to_deadline() <= 0:
-                fl.on_deadline(self.clock(), clk)
+            if clk is not None and now >= clk.next_deadline:
+                fl.on_deadline(now, clk)
                 now = self.clock()
-            if gcs_socks.intersection(readable):
+            if gcs_fds.intersection(ready):
                 # real time: leave the next deadline alone; lockstep: the SITL waits for us, answer within ~2 ms
                 until = clk.next_deadline - 0.25 * clk.period if clk is not None else now + 0.002
                 self.receiver.handle(now, max(until, now + 50e-6))
-            fl.check_state_age(now)
-            rep.side_outputs(now)
-            self.notifier.watchdog(now)
+            if now >= next_house:
+                fl.check_state_age(now)
+                rep.side_outputs(now)
+                self.notifier.watchdog(now)
+                next_house = min(rep.scheduler.next_time(self.params.live.streams, now + 0.005), now + 0.005)
 
     # ------------------------------------------------------------------ test-only fault hook
     def _install_fault_hook(self, spec: str) -> None:

@@ -24,6 +24,7 @@ from attctl.events import EventSink, Severity
 
 MAV = mio.MAV
 _ZERO12 = (0.0,) * 12
+_ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 @dataclass(slots=True)
@@ -65,6 +66,11 @@ class SimLink:
         self.events = events
         self.tap = tap
         self.codec = mio.MavCodec(sysid, compid)
+        # the sim link is never signed: its two outgoing messages are packed with pre-built headers (one
+        # sequence counter for both), the same bytes pymavlink would produce, in a fifth of the time
+        enc = mio.FastEncoder(sysid, compid)
+        self._pack_controls = enc.packer("hil_actuator_controls")
+        self._pack_heartbeat = enc.packer("heartbeat")
         self.link: mio.UdpLink | None = None
         self.counters: Counter[str] = Counter()
         self._peer: tuple | None = None
@@ -174,16 +180,18 @@ class SimLink:
 
     def _send(self, now: float, pkt: bytes) -> None:
         assert self.link is not None
-        self.link.send(pkt, now)
+        self.link.send_remote(pkt, now)
         if self.tap is not None:
             self.tap(pkt)
 
     def send_controls(self, now: float, t_us: int, controls: tuple[float, float, float, float],
                       armed: bool) -> None:
         """HIL_ACTUATOR_CONTROLS answering the state stamped t_us (µs): controls Ω_i/Ω_max for rotors 1–4."""
-        mode = MAV.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        self._send(now, self.codec.encode("hil_actuator_controls", t_us, (*controls, *_ZERO12), mode, self._flags))
+        mode = _ARMED if armed else 0
+        self._send(now, self._pack_controls(t_us, self._flags, *controls, *_ZERO12, mode))
 
     def send_heartbeat(self, now: float, args: tuple) -> None:
-        """Our HEARTBEAT to the vehicle (the SITL learns its client from it)."""
-        self._send(now, self.codec.encode("heartbeat", *args))
+        """Our HEARTBEAT to the vehicle (the SITL learns its client from it): (type, autopilot, base_mode,
+        custom_mode, system_status) as for MavCodec.encode("heartbeat", ...)."""
+        typ, autopilot, base, custom, status = args
+        self._send(now, self._pack_heartbeat(custom, typ, autopilot, base, status, 3))

@@ -41,7 +41,9 @@ controller:
   rate_hz: 1000.0
   lockstep: true
   realtime_priority: 0
-  spin_us: 0.0
+  timing: hybrid
+  spin_us: 300.0
+  lockstep_spin_us: 500.0
   cpu_affinity: []
 reference:
   bandwidth: 8.0

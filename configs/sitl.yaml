@@ -12,6 +12,8 @@ sim:
   dt: 0.001                # integration step = lockstep control period, s (a whole number of µs)
   speed: '1.0'             # sim time / wall time; 'max' = as fast as possible
   resend_timeout: 0.5      # lockstep: resend the state when no answer came for this long, wall s
+  spin_us: 500.0           # lockstep: busy-poll this long for the answer before blocking (only while answers
+                           # come that fast: a paced or stalled run does not burn a core)
   command_timeout: 0.5     # realtime: rotors to 0 when no command came for this long, wall s
   state_rate_hz: 1000.0    # realtime: state stream rate, Hz of sim time
   heartbeat_hz: 1.0        # HEARTBEAT rate, wall Hz (0 = off)

@@ -66,6 +66,9 @@ class SimConfig:
     dt: float = field_(0.001, lo=1e-5, hi=0.05, doc="integration step = lockstep period, s (whole µs)")
     speed: str = field_("1.0", check=_check_speed, doc="sim time / wall time, or 'max'")
     resend_timeout: float = field_(0.5, lo=0.001, hi=60.0, doc="lockstep: resend the state after, wall s")
+    spin_us: float = field_(500.0, lo=0.0, hi=20000.0,
+                            doc="lockstep: busy-poll for the controller's answer this long before blocking (a "
+                                "blocking receive's wake-up costs ~80 us); only while answers come that fast")
     command_timeout: float = field_(0.5, lo=0.001, hi=60.0, doc="realtime: rotors to 0 after, wall s")
     state_rate_hz: float = field_(1000.0, lo=1.0, hi=100000.0, doc="realtime: state stream rate, sim Hz")
     heartbeat_hz: float = field_(1.0, lo=0.0, hi=50.0, doc="HEARTBEAT rate, wall Hz (0 = off)")

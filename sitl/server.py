@@ -310,6 +310,11 @@ class SitlServer:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
                         struct.pack("ll", int(tick), int((tick - int(tick)) * 1e6) or 1))
         recvfrom = sock.recvfrom
+        spin = self.cfg.sim.spin_us * 1e-6
+        poll = select.poll()
+        poll.register(sock, select.POLLIN)
+        poll_now = poll.poll
+        spin_hit = True  # the last answer came while spinning: keep spinning for the next one
         while not self.stop:
             now = monotonic()
             if now >= next_house or self._usr1:
@@ -320,6 +325,12 @@ class SitlServer:
                 self._send(self._state, state=True)
                 self._last_sent = now
                 anchor_wall, anchor_k = now, veh.k  # a pause: do not catch up
+            if spin > 0.0:  # busy-poll a bounded window first: no cross-process wake-up when the answer is quick
+                end = monotonic() + (spin if spin_hit else min(spin, 50e-6))
+                ready = poll_now(0)
+                while not ready and monotonic() < end:
+                    ready = poll_now(0)
+                spin_hit = bool(ready)
             try:  # blocking, bounded by SO_RCVTIMEO (one syscall per datagram)
                 data, addr = recvfrom(4096)
             except (TimeoutError, BlockingIOError, InterruptedError):

@@ -133,7 +133,7 @@ def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
                          for _ in range(3))
         cfg = load_config(AttctlConfig, None, [
             "telemetry.enabled=false", "links.gcs_local_port=0", "links.offboard_local_port=0",
-            f"links.sim={sim}", f"links.gcs={gcs}", f"links.offboard={off}", "mode=HOLD"])
+            f"links.sim={sim}", f"links.gcs={gcs}", f"links.offboard={off}", "mode=HOLD", "params.store=false"])
         d = Daemon(cfg)
         try:
             d.open()

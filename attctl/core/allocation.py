@@ -300,8 +300,11 @@ class ScalarMixer:
         c = self.c
         sqrt = math.sqrt
         wl, wh = self.rotor_speed_min, self.rotor_speed_max
-        w = tuple(wl if v < wl else (wh if v > wh else v)
-                  for v in (sqrt(t0 / c), sqrt(t1 / c), sqrt(t2 / c), sqrt(t3 / c)))
-        u1, tau = self.forward(w)
+        w0, w1, w2, w3 = sqrt(t0 / c), sqrt(t1 / c), sqrt(t2 / c), sqrt(t3 / c)
+        w0 = wl if w0 < wl else (wh if w0 > wh else w0)
+        w1 = wl if w1 < wl else (wh if w1 > wh else w1)
+        w2 = wl if w2 < wl else (wh if w2 > wh else w2)
+        w3 = wl if w3 < wl else (wh if w3 > wh else w3)
+        u1, tau = wrench_scalar(c * w0 * w0, c * w1 * w1, c * w2 * w2, c * w3 * w3, self.arm_length, self.yaw_ratio)
         saturated = scale < 1.0 or g < 1.0 or abs(base - want) > self._eps
-        return w, u1, tau, saturated  # type: ignore[return-value]
+        return (w0, w1, w2, w3), u1, tau, saturated

@@ -147,13 +147,8 @@ class ScalarFilter:
         c3, c2, c1 = wn**3, 3 * wn**2, 3 * wn
         k_hi, k_lo = 3.0 * wn, -3.0 * wn
         wrap = wrap_angle_scalar
-        if target_rate is None:
-            ffs: Sequence[float] = (0.0, 0.0, 0.0)
-        else:
-            ffs = tuple(-rl if f < -rl else (rl if f > rl else f) for f in (float(v) for v in target_rate))
-        angs, rates, accs = [], [], []
-        for tg, ff, ang, rate, acc in zip(target, ffs, self.angle, self.rate, self.accel, strict=True):
-            tg = float(tg)
+
+        def axis(tg: float, ff: float, ang: float, rate: float, acc: float) -> tuple[float, float, float]:
             for _ in range(n):
                 err = wrap(tg - ang)
                 jerk = c3 * err + c2 * (ff - rate) - c1 * acc
@@ -166,8 +161,15 @@ class ScalarFilter:
                 rate = rate + h * acc
                 rate = -rl if rate < -rl else (rl if rate > rl else rate)
                 ang = wrap(ang + h * rate)
-            angs.append(ang)
-            rates.append(rate)
-            accs.append(acc)
-        self.angle, self.rate, self.accel = tuple(angs), tuple(rates), tuple(accs)  # type: ignore[assignment]
+            return ang, rate, acc
+
+        if target_rate is None:
+            f0 = f1 = f2 = 0.0
+        else:
+            f0, f1, f2 = (-rl if f < -rl else (rl if f > rl else f) for f in (float(v) for v in target_rate))
+        (a0, a1, a2), (r0, r1, r2), (c0, c1_, c2_) = self.angle, self.rate, self.accel
+        a0, r0, c0 = axis(float(target[0]), f0, a0, r0, c0)
+        a1, r1, c1_ = axis(float(target[1]), f1, a1, r1, c1_)
+        a2, r2, c2_ = axis(float(target[2]), f2, a2, r2, c2_)
+        self.angle, self.rate, self.accel = (a0, a1, a2), (r0, r1, r2), (c0, c1_, c2_)
         return Reference(self.angle, self.rate, self.accel)

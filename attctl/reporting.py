@@ -141,6 +141,8 @@ class Reporter:
     def record(self, t: float, out: TickOutput) -> None:
         """One tick into the state record and the telemetry (each only when configured)."""
         tm, rec = self.telemetry, self.recorder
+        if tm is not None and not tm.state_due(t):
+            tm = None  # decimated away: do not build the sample
         if tm is None and rec is None:
             return
         fl = self.flight

@@ -18,7 +18,13 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                    ticks per wall second and × real time (state-record rows per wall second / 1000);
 - realtime         the daemon's own fixed-rate loop at 250 / 500 / 1000 Hz against the SITL in real-time
                    mode: lateness p50/p99/max (the daemon's final stats line; its window is its last 4096
-                   ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime).
+                   ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime);
+- realtime_timing_1khz   the same at 1 kHz for each controller.timing mode (sleep / hybrid / spin; spin
+                   pinned to the last CPU);
+- tick_as_wired_us the daemon's tick as wired (Flight.tick: commander, controller, sim-link send), the same
+                   figure as baseline.daemon_tick_us;
+- demo             `attctl demo --duration D --no-plots`: its flight's sim/wall factor and the command's
+                   wall time, start-up included.
 
 The closed-loop parts start `python -m attctl sitl` and `python -m attctl run` as child processes
 (attctl.procs: the SITL binds an OS-chosen loopback port and reports it, the daemon's links send to
@@ -41,7 +47,13 @@ from typing import Any
 
 import numpy as np
 
-from attctl.bench.closed_loop import lockstep_figures, realtime_figures, server_available
+from attctl.bench.closed_loop import (
+    demo_figure,
+    lockstep_figures,
+    realtime_figures,
+    server_available,
+    timing_figures,
+)
 from attctl.bench.measure import LAWS, RATES, timer_overhead_us
 from attctl.bench.micro import (
     daemon_tick_figure,
@@ -56,10 +68,11 @@ from attctl.bench.report import render_table
 # real-time s per rate, telemetry samples)
 PROFILES = {
     "quick": {"micro": 3000, "offline_reps": 3, "offline_s": 0.5, "lockstep_runs": 1, "lockstep_s": 5.0,
-              "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0},
+              "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0,
+              "timing_s": 5.0, "demo_s": 10.0},
     "full": {"micro": 30000, "offline_reps": 5, "offline_s": 2.0, "lockstep_runs": 3, "lockstep_s": 10.0,
              "realtime_s": 20.0, "telemetry": 20000, "daemon_ticks": 10000, "mc_runs": 2500,
-             "mc_s": 10.0},
+             "mc_s": 10.0, "timing_s": 60.0, "demo_s": 60.0},
 }
 
 
@@ -106,7 +119,7 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         None, "failed (see errors)")
     meta["montecarlo"] = mc_note
 
-    lockstep = None
+    lockstep = timing = demo = None
     realtime: dict[str, Any] = {str(r): None for r in RATES}
     meta["realtime_compute_us"] = {}
     if server_available():
@@ -119,6 +132,8 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
                 meta.setdefault("realtime_counters", {})[str(hz)] = rt.pop("counters")
                 meta.setdefault("realtime_ticks", {})[str(hz)] = rt.pop("ticks")
             realtime[str(hz)] = rt
+        timing = attempt("real-time timing modes at 1 kHz", lambda: timing_figures(prof["timing_s"]))
+        demo = attempt("attctl demo", lambda: demo_figure(prof["demo_s"]))
     else:
         errors.append("closed loop: sitl/server.py is not there (sitl.server not importable)")
     meta["errors"] = errors
@@ -132,6 +147,9 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         "telemetry_us_per_tick": tel_us,
         "offline_runs_per_s": offline,
         "montecarlo_runs_per_s": mc,
+        "realtime_timing_1khz": timing,
+        "tick_as_wired_us": baseline.get("daemon_tick_us"),
+        "demo": demo,
         "baseline": baseline,
         "meta": meta,
     }

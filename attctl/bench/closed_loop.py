@@ -130,11 +130,11 @@ def lockstep_figures(runs: int, duration: float) -> dict[str, float]:
     return {"ticks_per_s": tps, "realtime_factor_1khz": tps / 1000.0}
 
 
-def realtime_figures(rate_hz: int, duration: float) -> dict[str, Any]:
-    """The daemon's fixed-rate loop at rate_hz against the real-time SITL."""
+def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The daemon's fixed-rate loop at rate_hz against the real-time SITL (extra daemon --set in `daemon_set`)."""
     with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
         loop = ClosedLoop(Path(tmp), ["sim.mode=realtime"],
-                          ["controller.lockstep=false", f"controller.rate_hz={rate_hz}"], duration)
+                          ["controller.lockstep=false", f"controller.rate_hz={rate_hz}", *daemon_set], duration)
         cpu: list[tuple[float, float]] = []
 
         def sample(proc: procs.Child, t: float) -> None:
@@ -162,3 +162,39 @@ def realtime_figures(rate_hz: int, duration: float) -> dict[str, Any]:
             "compute_us": {"median": comp.get("p50"), "p99": comp.get("p99"), "max": comp.get("max")},
             "counters": stats.get("counters", {}),
         }
+
+
+def timing_figures(duration: float) -> dict[str, Any]:
+    """1 kHz real time in each `controller.timing` mode; `spin` pinned to the last CPU (a dedicated core)."""
+    from attctl.loop import TIMING_MODES
+
+    out: dict[str, Any] = {}
+    last_cpu = (os.cpu_count() or 1) - 1
+    for mode in TIMING_MODES:
+        extra = [f"controller.timing={mode}"]
+        if mode == "spin" and last_cpu > 0:
+            extra.append(f"controller.cpu_affinity=[{last_cpu}]")
+        fig = realtime_figures(1000, duration, tuple(extra))
+        fig.pop("counters", None)
+        fig["settings"] = extra
+        out[mode] = fig
+    return out
+
+
+def demo_figure(duration: float) -> dict[str, Any]:
+    """`attctl demo --duration D --no-plots` as a user runs it: the flight's sim/wall factor (its own
+    summary line) and the whole command's wall time."""
+    import re
+    import subprocess
+
+    with tempfile.TemporaryDirectory(prefix="attctl-bench-demo-") as tmp:
+        t0 = time.monotonic()
+        proc = subprocess.run(procs.python_argv("attctl", "demo", "--duration", f"{duration:g}", "--no-plots",
+                                                "--out", str(Path(tmp) / "out")),
+                              capture_output=True, text=True, timeout=duration * 5 + 120, check=False)
+        wall = time.monotonic() - t0
+    text = proc.stdout + proc.stderr
+    m = re.search(r"sim/wall ([0-9.]+)", text)
+    if proc.returncode != 0 or m is None:
+        raise RuntimeError(f"attctl demo exited {proc.returncode}: " + text[-600:])
+    return {"duration_s": duration, "flight_realtime_factor": float(m.group(1)), "command_wall_s": wall}

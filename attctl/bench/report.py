@@ -70,6 +70,18 @@ def render_table(doc: dict) -> str:
             out.append(f"  {hz} Hz daemon counters: " + ", ".join(f"{k}={v}" for k, v in counters.items())
                        + ("  (states refused: the vehicle left the valid range, figures are of a loop in failsafe)"
                           if counters.get("state_rejected") else ""))
+    for mode, rt in (doc.get("realtime_timing_1khz") or {}).items():
+        if rt:
+            cpu = rt.get("cpu_percent")
+            out.append(f"{'1 kHz ' + mode:16} {_row3(rt['lateness_us'], '{:.0f}')} {rt['overruns_per_min']:>13.1f} "
+                       f"{'—' if cpu is None else f'{cpu:.1f}':>7}")
+    tw = doc.get("tick_as_wired_us")
+    if tw:
+        out.append(f"daemon tick as wired: median {tw['median']:.1f} µs, p99 {tw['p99']:.1f} µs")
+    dm = doc.get("demo")
+    if dm:
+        out.append(f"attctl demo --duration {dm['duration_s']:g}: flight {dm['flight_realtime_factor']:.1f}× real "
+                   f"time, whole command {dm['command_wall_s']:.1f} s wall")
     out.append(f"load average at start {meta.get('loadavg')}, at end {meta.get('loadavg_end', '—')}")
     if meta.get("errors"):
         out.append("")

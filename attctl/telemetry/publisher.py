@@ -189,6 +189,13 @@ class Telemetry:
 
     # -- caller side (the control tick) --------------------------------------------------------------
 
+    def state_due(self, t: float) -> bool:
+        """Whether `publish_state(t, ...)` would publish (so a caller builds the sample only then); changes
+        nothing."""
+        if not self.active:
+            return False
+        return not (self._period and self._last_t <= t < self._due)
+
     def publish_state(self, t: float, sample: dict) -> None:
         """Offer the tick's state sample at time t (s); published if due under `state_hz`.
 

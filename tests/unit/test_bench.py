@@ -19,7 +19,8 @@ from attctl.bench.closed_loop import STOP_MARK, daemon_stats, server_available
 ROOT = Path(__file__).resolve().parents[2]
 SPREAD_KEYS = {"median", "p99", "max"}
 TOP_KEYS = {"law_step_us", "allocation_us", "tick_us", "lockstep", "realtime", "telemetry_us_per_tick",
-            "offline_runs_per_s", "montecarlo_runs_per_s", "baseline"}
+            "offline_runs_per_s", "montecarlo_runs_per_s", "baseline", "realtime_timing_1khz", "tick_as_wired_us",
+            "demo"}
 
 
 def _finite(x) -> bool:
@@ -109,5 +110,15 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
         assert _finite(rt["overruns_per_min"]) and rt["overruns_per_min"] >= 0
         assert _finite(rt["cpu_percent"]) and 0 < rt["cpu_percent"] <= 100.0 * (doc["meta"]["cpus"] or 1)
         assert doc["meta"]["realtime_ticks"][hz] > 0
+    assert set(doc["realtime_timing_1khz"]) == {"sleep", "hybrid", "spin"}
+    for mode, rt in doc["realtime_timing_1khz"].items():
+        _check_spread(rt["lateness_us"], f"realtime_timing_1khz.{mode}.lateness_us")
+        assert _finite(rt["overruns_per_min"]) and _finite(rt["cpu_percent"]) and rt["ticks"] > 0, mode
+        assert f"controller.timing={mode}" in rt["settings"]
+    _check_spread(doc["tick_as_wired_us"], "tick_as_wired_us")
+    dm = doc["demo"]
+    assert set(dm) == {"duration_s", "flight_realtime_factor", "command_wall_s"}
+    assert dm["flight_realtime_factor"] > 0 and dm["command_wall_s"] > 0
     table = proc.stdout
     assert "law step CBSC" in table and "lockstep daemon+SITL" in table and "1000 Hz" in table
+    assert "1 kHz spin" in table and "attctl demo --duration" in table

@@ -1,7 +1,11 @@
 """The ground-station links (udp 14550 for ground stations, 14540 for offboard apps) and reply peers.
 
-`GcsLinks` owns both UDP links and their MAVLink codecs (signing, when a key is set,
-per link) and records every packet to the tlog tap. `Peer` is who sent a message: the
+`GcsLinks` owns both UDP links and their MAVLink codecs and records every packet to the
+tlog tap. With a signing key both codecs share one `SigningState` (one timestamp clock,
+one table of seen streams, as PX4 shares them across its links) and each link signs with
+its own link id (`link_id` for the ground-station link, `link_id + 1` for the offboard link).
+A sender becomes a peer of a link (receives its broadcasts) only once a message of its
+passed the receiver's checks: with signing on, only signed senders do. `Peer` is who sent a message: the
 link it came in on, its address and ids; handlers answer through it instead of
 threading (link, address, time) through every call.
 """
@@ -13,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from attctl import mavlink_io as mio
+from attctl.signing import SigningState
 
 
 @dataclass(frozen=True)
@@ -36,7 +41,8 @@ class GcsLink:
         self.udp: mio.UdpLink | None = None
 
     def open(self) -> None:
-        self.udp = mio.UdpLink(self.spec.endpoint, local_port=self.spec.local_port, name=self.spec.label)
+        self.udp = mio.UdpLink(self.spec.endpoint, local_port=self.spec.local_port, name=self.spec.label,
+                               auto_peers=False)
 
     @property
     def local_port(self) -> int:
@@ -78,8 +84,12 @@ class GcsLinks:
     """Both GCS links: `open()` binds them, `broadcast()` sends a message to every peer of both."""
 
     def __init__(self, specs: tuple[LinkSpec, ...], sysid: int, compid: int, key: bytes | None, link_id: int,
-                 tap: Callable[[bytes], None] | None = None) -> None:
-        self.links = tuple(GcsLink(s, mio.MavCodec(sysid, compid, key, link_id), tap) for s in specs)
+                 tap: Callable[[bytes], None] | None = None, signing_clock: Callable[[], float] | None = None) -> None:
+        self.signing_state = None if key is None else (
+            SigningState(key) if signing_clock is None else SigningState(key, signing_clock))
+        self.links = tuple(GcsLink(s, mio.MavCodec(sysid, compid, link_id=(link_id + i) % 256,
+                                                   signing=self.signing_state), tap)
+                           for i, s in enumerate(specs))
         self.by_name = {lk.name: lk for lk in self.links}
         self.signing = key is not None
 

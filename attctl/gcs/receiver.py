@@ -24,8 +24,17 @@ from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
 from attctl.gcs.params import ParamService
 
-#: Messages that change what the vehicle does: refused unsigned when signing is on.
+#: Messages that change what the vehicle does: a refusal of one of these unsigned is said in a STATUSTEXT.
 PROTECTED = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_INT", "PARAM_SET", "SET_MODE"})
+#: With signing on, the only messages handled unsigned (link liveness; PX4 also lets RADIO_STATUS through):
+#: their sender still does not become a peer. Everything else unsigned, wrongly signed, replayed or stale is
+#: refused and counted: no reply, no broadcast to its sender. Telemetry still flows to the configured
+#: ground-station and offboard addresses and to signed peers.
+ACCEPT_UNSIGNED = frozenset({"HEARTBEAT", "RADIO_STATUS"})
+#: Commands accepted with target_system 0 (broadcast), as PX4's MavlinkReceiver::evaluate_target_ok does;
+#: every other command must name our system id (and our component or 0).
+BROADCAST_COMMANDS = frozenset({mio.MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                mio.MAV.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 BATCH = 8
 #: What a handler may raise on hostile field contents: the message is refused and counted. Anything else
 #: is a bug and propagates (the service stops safely: rotors to zero, exit 1).
@@ -109,20 +118,42 @@ class GcsReceiver:
                                      key="handler", min_interval=2.0)
 
     def _for_us(self, m: mio.MAVLinkMessage) -> bool:
-        if getattr(m, "target_system", 0) not in (0, self.sysid):
+        ts = getattr(m, "target_system", 0)
+        if m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            if int(m.command) in BROADCAST_COMMANDS:
+                return ts in (0, self.sysid)
+            if ts != self.sysid:
+                return False
+        elif ts not in (0, self.sysid):
             return False
         return getattr(m, "target_component", 0) in (0, self.compid)
 
+    def _signing_refused(self, now: float, link: GcsLink, m: mio.MAVLinkMessage, mt: str) -> bool:
+        """Signing on: True when `m` is refused (unsigned, wrongly signed, replayed or stale)."""
+        sig = link.codec.signature_state(m)
+        if sig == "signed" or (sig == "unsigned" and mt in ACCEPT_UNSIGNED):
+            return False
+        if sig == "unsigned":
+            self.counters["unsigned_refused"] += 1
+        else:
+            self.counters["bad_signature_refused"] += 1
+            self.counters[f"signature_{link.codec.signature_reason(m)}"] += 1
+        if mt in PROTECTED:
+            self.events.emit(now, f"Refused {sig} {mt} (signing on)", Severity.WARNING, key="sign",
+                             min_interval=2.0)
+        return True
+
     def dispatch(self, now: float, link: GcsLink, m: mio.MAVLinkMessage, addr: tuple) -> None:
-        """Check and hand one decoded message to its handler."""
+        """Check and hand one decoded message to its handler; a sender whose message passed the signing
+        check becomes a peer of the link (with signing on, an unsigned HEARTBEAT is handled but does not)."""
         mt = m.get_type()
-        if self.links.signing and mt in PROTECTED:
-            sig = link.codec.signature_state(m)
-            if sig != "signed":
-                self.counters["unsigned_refused" if sig == "unsigned" else "bad_signature_refused"] += 1
-                self.events.emit(now, f"Refused {sig} {mt} (signing on)", Severity.WARNING, key="sign",
-                                 min_interval=2.0)
+        if self.links.signing:
+            if self._signing_refused(now, link, m, mt):
                 return
+            if link.codec.is_signed(m):
+                link.udp.add_peer(addr, now)  # type: ignore[union-attr]
+        else:
+            link.udp.add_peer(addr, now)  # type: ignore[union-attr]
         entry = self.table.get(mt)
         if entry is None:
             self.counters["gcs_ignored"] += 1

@@ -343,6 +343,9 @@ class SafetyConfig:
     quat_tolerance: float = field_(0.05, lo=1e-6, hi=0.5, doc="| |q| - 1 | accepted")
     max_rate: float = field_(50.0, lo=1.0, hi=1000.0, doc="|body rate| accepted from the vehicle, rad/s")
     idle_rotor_speed: float = field_(0.0, lo=0.0, hi=1e5, doc="rotor speed in state-loss failsafe, rad/s")
+    offboard_auto_resume: bool = field_(False, doc="after an OFFBOARD setpoint loss, resume OFFBOARD by itself "
+                                                   "when setpoints return (false: as PX4, the mode becomes "
+                                                   "HOLD and OFFBOARD must be requested again)")
 
 
 @dataclass(frozen=True)
@@ -358,37 +361,50 @@ class LinksConfig:
 
 class StreamSpec(typing.NamedTuple):
     """One GCS telemetry stream: config key, MAVLink message, default and highest rate (Hz), the
-    parameter that sets its rate. The one list of streams: `StreamsConfig`, the ATC_SR_* parameters
-    (attctl.params) and the stream builders (attctl.gcs.streams) all derive from it."""
+    parameter that sets its rate, its lowest rate (0 = may be switched off). The one list of streams:
+    `StreamsConfig`, the ATC_SR_* parameters (attctl.params) and the stream builders (attctl.gcs.streams)
+    all derive from it."""
 
     name: str
     message: str
     default_hz: float
     max_hz: float
     param: str
+    min_hz: float = 0.0
 
 
 STREAMS: tuple[StreamSpec, ...] = (
-    StreamSpec("heartbeat", "HEARTBEAT", 1.0, 50.0, "ATC_SR_HBEAT"),
+    # HEARTBEAT is the link's liveness: never off (ground stations call a vehicle lost after a few
+    # seconds without one), at most 10 Hz; MAV_CMD_SET_MESSAGE_INTERVAL cannot change it (as PX4).
+    StreamSpec("heartbeat", "HEARTBEAT", 1.0, 10.0, "ATC_SR_HBEAT", 1.0),
     StreamSpec("sys_status", "SYS_STATUS", 1.0, 50.0, "ATC_SR_SYS"),
     StreamSpec("attitude", "ATTITUDE", 50.0, 1000.0, "ATC_SR_ATT"),
     StreamSpec("attitude_target", "ATTITUDE_TARGET", 50.0, 1000.0, "ATC_SR_ATT_TGT"),
     StreamSpec("servo_output_raw", "SERVO_OUTPUT_RAW", 10.0, 1000.0, "ATC_SR_SERVO"),
     StreamSpec("actuator_output_status", "ACTUATOR_OUTPUT_STATUS", 10.0, 1000.0, "ATC_SR_ACT"),
     StreamSpec("debug_vect", "DEBUG_VECT", 50.0, 1000.0, "ATC_SR_DEBUG"),
+    StreamSpec("attitude_quaternion", "ATTITUDE_QUATERNION", 50.0, 1000.0, "ATC_SR_ATT_Q"),
 )
 
 #: GCS stream rates in Hz (0 = off), one field per STREAMS entry; MAV_CMD_SET_MESSAGE_INTERVAL and the
 #: ATC_SR_* parameters change them live.
 StreamsConfig = dataclasses.make_dataclass(
-    "StreamsConfig", [(sp.name, float, field_(sp.default_hz, lo=0.0, hi=sp.max_hz, doc=f"{sp.message} rate, Hz"))
+    "StreamsConfig", [(sp.name, float, field_(sp.default_hz, lo=sp.min_hz, hi=sp.max_hz,
+                                              doc=f"{sp.message} rate, Hz"))
                       for sp in STREAMS], frozen=True, namespace={"__doc__": "GCS stream rates in Hz (0 = off)."})
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    autopilot: str = field_("px4", choices=("px4", "generic"),
+                            doc="HEARTBEAT autopilot: px4 (MAV_AUTOPILOT_PX4: QGroundControl, mavros and MAVProxy "
+                                "name and switch the PX4-numbered modes) | generic (MAV_AUTOPILOT_GENERIC)")
 
 
 @dataclass(frozen=True)
 class SigningConfig:
     key_file: str | None = field_(None, doc="file holding the 32-byte key (raw, hex or passphrase)")
-    link_id: int = field_(1, lo=0, hi=255)
+    link_id: int = field_(1, lo=0, hi=255, doc="signing link id of the GCS link; the offboard link uses the next one")
 
 
 @dataclass(frozen=True)
@@ -420,6 +436,7 @@ class AttctlConfig:
     safety: SafetyConfig = field_(SafetyConfig())
     links: LinksConfig = field_(LinksConfig())
     streams: StreamsConfig = field_(StreamsConfig())
+    mavlink: MavlinkConfig = field_(MavlinkConfig())
     signing: SigningConfig = field_(SigningConfig())
     telemetry: TelemetryConfig = field_(TelemetryConfig())
     record: RecordConfig = field_(RecordConfig())

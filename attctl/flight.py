@@ -96,9 +96,9 @@ class Flight:
 
     # -- what the GCS side may ask (gcs.commands.VehiclePort) ----------------------------------------------
 
-    def arm(self, now: float, arm: bool) -> Result:
+    def arm(self, now: float, arm: bool, forced: bool = False) -> Result:
         refusal = self.commander.arm_refusal(self.state_age(now), self.state_timeout()) if arm else None
-        return self.apply(self.commander.arm(arm, "command", refusal), now)
+        return self.apply(self.commander.arm(arm, "command", refusal, forced), now)
 
     def set_mode(self, now: float, mode: str, why: str) -> Result:
         sp, t = self.setpoint, self.control_time()
@@ -110,11 +110,15 @@ class Flight:
         live = self.params.live
         limits = SetpointLimits(self.quat_tolerance, live.max_tilt, self.max_rate, live.ref_rate_limit)
         sp, reason = parse_setpoint(m.type_mask, m.q, (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate),
-                                    m.thrust, limits, self.control_time())
+                                    m.thrust, limits, self.control_time(), getattr(m, "thrust_body", (0.0, 0.0, 0.0)))
         if sp is None:
             self.counters["setpoint_rejected"] += 1
             self.events.emit(now, f"Setpoint rejected: {reason}", Severity.WARNING, key="sp_rej", min_interval=1.0)
             return
+        if sp.tilt_clamped:
+            self.counters["setpoint_tilt_clamped"] += 1
+            self.events.emit(now, f"Setpoint tilt clamped to ATC_MAX_TILT {live.max_tilt:.2f} rad", Severity.WARNING,
+                             key="sp_tilt", min_interval=1.0)
         self.setpoint = sp
         self.counters["setpoints"] += 1
 

@@ -86,7 +86,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad"),
     ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s"),
     ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
-    *(ParamSpec(sp.param, f"streams.{sp.name}", 0.0, sp.max_hz, False, f"{sp.message} rate, Hz")
+    *(ParamSpec(sp.param, f"streams.{sp.name}", sp.min_hz, sp.max_hz, False, f"{sp.message} rate, Hz")
       for sp in STREAMS),
 )
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}

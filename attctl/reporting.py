@@ -50,6 +50,7 @@ class Reporter:
         self.tlog: mio.TlogWriter | None = None
         self.recorder: StateRecorder | None = None
         self.thrust_max = flight.controller.thrust_max
+        self.autopilot = MAV.MAV_AUTOPILOT_PX4 if cfg.mavlink.autopilot == "px4" else MAV.MAV_AUTOPILOT_GENERIC
         self.period_us = 1e6 / cfg.controller.rate_hz
         self.next_1hz = start + 1.0
         self.next_sim_hello = start
@@ -65,7 +66,7 @@ class Reporter:
     def heartbeat_args(self) -> tuple[int, int, int, int, int]:
         c = self.flight.commander
         base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
-        return (MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, base, custom_mode_of(c.effective_mode),
+        return (MAV.MAV_TYPE_QUADROTOR, self.autopilot, base, custom_mode_of(c.effective_mode),
                 int(c.system_state(self.flight.state is not None)))
 
     def config_doc(self) -> dict:
@@ -97,7 +98,7 @@ class Reporter:
         return Snapshot(now - self.start, self.heartbeat_args(), st.angles if st else _ZERO3,
                         st.rates if st else _ZERO3, out.ref, out.thrust / self.thrust_max, out.controls,
                         out.torque_cmd, out.torque, healthy=c.failsafe is None and st is not None,
-                        prearm_ok=c.arm_refusal(fl.state_age(now), fl.state_timeout()) is None,
+                        prearm_ok=c.armed or c.arm_refusal(fl.state_age(now), fl.state_timeout()) is None,
                         load_permille=load, errors=errors)
 
     # -- sending ------------------------------------------------------------------------------------------------

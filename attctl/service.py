@@ -39,6 +39,7 @@ from attctl.config import AttctlConfig, ConfigError
 from attctl.controller import AttitudeController
 from attctl.events import EventSink, InjectedFault, Severity
 from attctl.flight import Flight
+from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLinks, LinkSpec, Peer
 from attctl.gcs.params import ParamService
@@ -108,7 +109,8 @@ class Daemon:
                             links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
         self.params = ParamService(live, self.gcs, self.events, log, lambda: self.flight.control_time())
         self.stats = LoopStats()
-        self.flight = Flight(Commander(cfg.mode, safety.auto_arm), controller, self.params, self.sim, self.events,
+        commander = Commander(cfg.mode, safety.auto_arm, safety.offboard_auto_resume)
+        self.flight = Flight(commander, controller, self.params, self.sim, self.events,
                              self.stats, lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
                              lockstep_state_timeout=safety.lockstep_state_timeout,
                              quat_tolerance=safety.quat_tolerance, max_rate=safety.max_rate, log=log)
@@ -119,7 +121,7 @@ class Daemon:
         self.receiver = GcsReceiver(self.gcs, links.sysid, links.compid, commands, self.params, self.events,
                                     self.flight.on_setpoint,
                                     lambda now, mode: self.flight.set_mode(now, mode, "SET_MODE"),
-                                    lambda now: int(now * 1e9), self._tap, log, clock)
+                                    lambda now: int((now - self.reporter.start) * 1e9), self._tap, log, clock)
         self.reporter = Reporter(cfg, self.flight, self.params, self.gcs, self.sim, scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
                                   self.flight.counters, controller.counters), clock())
@@ -130,6 +132,7 @@ class Daemon:
         self.telemetry = None
         self.running = True
         self.opened = False
+        self.statustext_id = 0
         self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
 
     # ------------------------------------------------------------------ start-up and shutdown
@@ -204,7 +207,10 @@ class Daemon:
         """An event to the log, every GCS (STATUSTEXT) and the telemetry."""
         log(text)
         if self.opened:
-            self.gcs.broadcast(self.clock(), "statustext", int(severity), text[:50].encode())
+            now = self.clock()
+            self.statustext_id += 1
+            for chunk, cid, seq in services.statustext_chunks(text, self.statustext_id):
+                self.gcs.broadcast(now, "statustext", int(severity), chunk, cid, seq)
         if self.telemetry is not None:
             self.telemetry.publish_event(text, SEVERITY_NAMES.get(int(severity), "info"))
 

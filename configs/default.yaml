@@ -55,6 +55,7 @@ safety:
   quat_tolerance: 0.05
   max_rate: 50.0
   idle_rotor_speed: 0.0
+  offboard_auto_resume: false
 links:
   sysid: 1
   compid: 1
@@ -71,6 +72,9 @@ streams:
   servo_output_raw: 10.0
   actuator_output_status: 10.0
   debug_vect: 50.0
+  attitude_quaternion: 50.0
+mavlink:
+  autopilot: px4
 signing:
   key_file: null
   link_id: 1

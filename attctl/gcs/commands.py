@@ -2,7 +2,22 @@
 
 Commands that change what the vehicle does go to the commander through the flight's
 `VehiclePort` (arming, modes); stream commands go to the scheduler and the live
-settings; unknown commands are answered MAV_RESULT_UNSUPPORTED.
+settings; unknown commands are answered MAV_RESULT_UNSUPPORTED. Which commands a
+broadcast (target_system 0) may carry is the receiver's check (PX4's rule).
+
+As PX4's mavlink_receiver / commander:
+- ARM_DISARM: param1 1 arms, 0 disarms, anything else DENIED; param2 21196 is force-arm
+  (named in the notices; it overrides none of our refusals, see `Commander.arm`).
+- DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2/param3 are PX4
+  main/sub numbers, and only ours are accepted (modes that are not ours: UNSUPPORTED
+  with a STATUSTEXT naming the PX4 mode).
+- SET_MESSAGE_INTERVAL: HEARTBEAT cannot be changed (FAILED, as PX4); an unknown message
+  FAILED; interval −1 stops the stream, 0 restores its configured default, otherwise
+  1e6/interval Hz clamped to the stream's ATC_SR_* range. Rates are global (both links):
+  the stream's ATC_SR_* parameter takes the new value and its PARAM_VALUE is broadcast.
+- GET_MESSAGE_INTERVAL → MESSAGE_INTERVAL (µs; −1 stopped, 0 not available).
+- REQUEST_MESSAGE: a stream message, AUTOPILOT_VERSION, PROTOCOL_VERSION or MESSAGE_INTERVAL
+  (param2 = the message id); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES.
 """
 
 from __future__ import annotations
@@ -12,22 +27,28 @@ from collections.abc import Callable
 from typing import Protocol
 
 from attctl import mavlink_io as mio
-from attctl.commander import decode_mode_numbers
+from attctl.commander import decode_mode_numbers, px4_mode_name
 from attctl.events import EventSink, Result, Severity
 from attctl.gcs import services
 from attctl.gcs.links import Peer
 from attctl.gcs.params import ParamService
-from attctl.gcs.streams import STREAM_BY_ID, StreamScheduler
+from attctl.gcs.streams import STREAM_BY_ID, STREAM_SPEC, StreamScheduler
 
 MAV = mio.MAV
+FORCE_ARM_MAGIC = 21196
+MESSAGE_INTERVAL_ID = MAV.MAVLINK_MSG_ID_MESSAGE_INTERVAL
 
 
 class VehiclePort(Protocol):
     """What the GCS side may ask of the vehicle (attctl.flight.Flight; the commander decides)."""
 
-    def arm(self, now: float, arm: bool) -> Result: ...
+    def arm(self, now: float, arm: bool, forced: bool = False) -> Result: ...
 
     def set_mode(self, now: float, mode: str, why: str) -> Result: ...
+
+
+def _int(v: float) -> int:
+    return int(round(v)) if math.isfinite(v) and abs(v) < 2**31 else -1
 
 
 class CommandHandler:
@@ -47,8 +68,10 @@ class CommandHandler:
             MAV.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             MAV.MAV_CMD_DO_SET_MODE: self._set_mode,
             MAV.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_message_interval,
+            MAV.MAV_CMD_GET_MESSAGE_INTERVAL: self._get_message_interval,
             MAV.MAV_CMD_REQUEST_MESSAGE: self._request_message,
             MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._autopilot_capabilities,
+            MAV.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._protocol_version,
         }
 
     def handle(self, now: float, peer: Peer, command: int, params: list[float]) -> None:
@@ -62,49 +85,85 @@ class CommandHandler:
         peer.reply(now, "command_ack", int(command), int(result), 0, 0, peer.system, peer.component)
 
     def _arm_disarm(self, now: float, peer: Peer, p: list[float]) -> Result:
+        forced = _int(p[1]) == FORCE_ARM_MAGIC
         if p[0] == 1.0:
-            return self.vehicle.arm(now, True)
+            return self.vehicle.arm(now, True, forced)
         if p[0] == 0.0:
-            return self.vehicle.arm(now, False)
+            return self.vehicle.arm(now, False, forced)
         return Result.DENIED
 
     def _set_mode(self, now: float, peer: Peer, p: list[float]) -> Result:
-        mode = None
-        if all(math.isfinite(v) for v in p[:3]) and int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            mode = decode_mode_numbers(int(p[1]), int(p[2]))
-        if mode is None:
-            self.events.emit(now, f"Mode {p[1]:g}/{p[2]:g} not supported", Severity.WARNING)
+        if not (all(math.isfinite(v) for v in p[:3]) and int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            self.events.emit(now, "DO_SET_MODE refused: custom mode flag or numbers invalid", Severity.WARNING,
+                             key="mode_bad", min_interval=1.0)
             return Result.DENIED
+        main, sub = _int(p[1]), _int(p[2])
+        mode = decode_mode_numbers(main, sub)
+        if mode is None:
+            self.events.emit(now, f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY",
+                             Severity.WARNING, key="mode_unsup", min_interval=1.0)
+            return Result.UNSUPPORTED
         return self.vehicle.set_mode(now, mode, "command")
 
     def _set_message_interval(self, now: float, peer: Peer, p: list[float]) -> Result:
-        msg_id, interval = p[0], p[1]
-        name = STREAM_BY_ID.get(int(msg_id)) if math.isfinite(msg_id) else None
+        msg_id, interval = _int(p[0]), p[1]
+        if msg_id == MAV.MAVLINK_MSG_ID_HEARTBEAT:
+            self.events.emit(now, "HEARTBEAT rate cannot be changed by command", Severity.WARNING,
+                             key="hb_rate", min_interval=1.0)
+            return Result.FAILED
+        name = STREAM_BY_ID.get(msg_id)
         if name is None or not math.isfinite(interval):
-            return Result.DENIED
+            return Result.FAILED
+        spec = STREAM_SPEC[name]
         if interval < 0:
             hz = 0.0
         elif interval == 0:
             hz = self.default_rates(name)
         else:
-            hz = min(1e6 / interval, 1000.0)
-        self.params.set_stream_rate(name, hz)
+            hz = min(max(1e6 / interval, spec.min_hz), spec.max_hz)
+        self.params.set_stream_rate(now, name, hz)
         self.scheduler.restart((name,), now)
         return Result.ACCEPTED
 
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL.interval_us of a message: its period, −1 when stopped, 0 when not available."""
+        name = STREAM_BY_ID.get(msg_id)
+        if name is None:
+            return 0
+        hz = self.params.live.streams[name]
+        return int(round(1e6 / hz)) if hz > 0 else -1
+
+    def _get_message_interval(self, now: float, peer: Peer, p: list[float]) -> None:
+        mid = _int(p[0])
+        self.ack(now, peer, MAV.MAV_CMD_GET_MESSAGE_INTERVAL, Result.ACCEPTED)
+        peer.reply(now, "message_interval", max(0, min(mid, 65535)), self.interval_us(mid))
+        return None
+
     def _request_message(self, now: float, peer: Peer, p: list[float]) -> Result | None:
-        mid = int(p[0]) if math.isfinite(p[0]) else -1
+        mid = _int(p[0])
         if mid in STREAM_BY_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
             self.send_stream(now, STREAM_BY_ID[mid], peer)
             return None
         if mid == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._autopilot_capabilities(now, peer, p, MAV.MAV_CMD_REQUEST_MESSAGE)
+        if mid == mio.PROTOCOL_VERSION_ID:
+            return self._protocol_version(now, peer, p, MAV.MAV_CMD_REQUEST_MESSAGE)
+        if mid == MESSAGE_INTERVAL_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
-            services.send_autopilot_version(now, peer, self.sysid)
+            asked = _int(p[1])
+            peer.reply(now, "message_interval", max(0, min(asked, 65535)), self.interval_us(asked))
             return None
         return Result.UNSUPPORTED
 
-    def _autopilot_capabilities(self, now: float, peer: Peer, p: list[float]) -> None:
-        self.ack(now, peer, MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, Result.ACCEPTED)
+    def _autopilot_capabilities(self, now: float, peer: Peer, p: list[float],
+                                command: int = MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) -> None:
+        self.ack(now, peer, command, Result.ACCEPTED)
         services.send_autopilot_version(now, peer, self.sysid)
+        return None
+
+    def _protocol_version(self, now: float, peer: Peer, p: list[float],
+                          command: int = MAV.MAV_CMD_REQUEST_PROTOCOL_VERSION) -> None:
+        self.ack(now, peer, command, Result.ACCEPTED)
+        services.send_protocol_version(now, peer)
         return None

@@ -5,6 +5,9 @@ PX4's `mavlink_parameters.cpp` counterpart. `ParamService` holds the live settin
 `version` bumped so the controller picks the change up on the next tick). Every value
 is MAV_PARAM_TYPE_REAL32. A refused write is answered with the unchanged value and a
 STATUSTEXT saying why (rate-limited per parameter so that a flood says it once per 0.2 s).
+Every PARAM_VALUE (list, read, set — accepted or not) is broadcast, as the parameter protocol
+says, so that every ground station's copy stays current: to every peer of both GCS links
+and the requester. With signing on, only signed requests are answered at all.
 """
 
 from __future__ import annotations
@@ -14,11 +17,13 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from attctl import mavlink_io as mio
+from attctl.config import STREAMS
 from attctl.events import EventSink, Severity
 from attctl.gcs.links import GcsLinks, Peer
 from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
 
 MAV = mio.MAV
+STREAM_PARAM = {sp.name: sp.param for sp in STREAMS}
 
 
 def param_name(raw: bytes | str) -> str:
@@ -44,19 +49,18 @@ class ParamService:
         return (name.encode(), get_param(self.live, name), MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS),
                 PARAM_INDEX[name])
 
-    def send_value(self, now: float, peer: Peer, name: str, to_all: bool = False) -> None:
-        """PARAM_VALUE of `name` to the requester, or to every GCS peer (and the requester)."""
-        args = self._value_args(name)
-        if to_all:
-            self.links.broadcast(now, "param_value", *args)
-            if not peer.link.is_target(now, peer.addr):
-                peer.reply(now, "param_value", *args)
-        else:
+    def _broadcast(self, now: float, peer: Peer | None, args: tuple) -> None:
+        self.links.broadcast(now, "param_value", *args)
+        if peer is not None and not peer.link.is_target(now, peer.addr):
             peer.reply(now, "param_value", *args)
+
+    def send_value(self, now: float, peer: Peer | None, name: str) -> None:
+        """PARAM_VALUE of `name` to every GCS peer and the requester (`peer`, None for a change of our own)."""
+        self._broadcast(now, peer, self._value_args(name))
 
     def on_request_list(self, now: float, peer: Peer) -> None:
         for i, (name, value) in enumerate(all_params(self.live)):
-            peer.reply(now, "param_value", name.encode(), value, MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS), i)
+            self._broadcast(now, peer, (name.encode(), value, MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS), i))
 
     def on_request_read(self, now: float, peer: Peer, param_id: bytes | str, param_index: int) -> None:
         name = param_name(param_id)
@@ -75,16 +79,19 @@ class ParamService:
         except ParamError as exc:
             self.counters["param_refused"] += 1
             key = f"param:{name}" if name in PARAM_INDEX else "param:unknown"  # a flood says it once per 0.2 s
-            self.events.emit(now, str(exc)[:50], Severity.WARNING, key=key, min_interval=0.2)
+            self.events.emit(now, str(exc), Severity.WARNING, key=key, min_interval=0.2)
             if name in PARAM_INDEX:
                 self.send_value(now, peer, name)
             return
-        self.events.emit(now, f"{name} = {get_param(self.live, name):g}"[:50])
+        self.events.emit(now, f"{name} = {get_param(self.live, name):g}")
         self.log(f"parameter {name} set at t={self.control_time():.4f} s, applied from the next tick")
-        self.send_value(now, peer, name, to_all=True)
+        self.send_value(now, peer, name)
 
-    def set_stream_rate(self, stream: str, hz: float) -> None:
-        """A stream's rate changed by command (not a parameter write: the law is not rebuilt)."""
+    def set_stream_rate(self, now: float, stream: str, hz: float) -> None:
+        """A stream's rate changed by MAV_CMD_SET_MESSAGE_INTERVAL: its ATC_SR_* parameter takes the value
+        (one rate for both links) and its PARAM_VALUE is broadcast. Not a parameter write for the
+        controller: the law is not rebuilt."""
         streams = dict(self.live.streams)
         streams[stream] = hz
         self.live = replace(self.live, streams=streams)
+        self.send_value(now, None, STREAM_PARAM[stream])

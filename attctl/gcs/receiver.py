@@ -75,9 +75,13 @@ class GcsReceiver:
             "PARAM_REQUEST_READ": (lambda now, peer, m: params.on_request_read(now, peer, m.param_id,
                                                                                m.param_index), True),
             "PARAM_SET": (lambda now, peer, m: params.on_set(now, peer, m.param_id, m.param_value), True),
-            "FILE_TRANSFER_PROTOCOL": (lambda now, peer, m: services.on_ftp(now, peer, m.payload), False),
+            "FILE_TRANSFER_PROTOCOL": (self._ftp, False),
             "SET_MODE": (self._set_mode, False),
             "MISSION_REQUEST_LIST": (lambda now, peer, m: services.on_mission_request_list(
+                now, peer, getattr(m, "mission_type", 0)), True),
+            "MISSION_COUNT": (lambda now, peer, m: services.on_mission_unsupported(
+                now, peer, getattr(m, "mission_type", 0)), True),
+            "MISSION_CLEAR_ALL": (lambda now, peer, m: services.on_mission_unsupported(
                 now, peer, getattr(m, "mission_type", 0)), True),
             "TIMESYNC": (lambda now, peer, m: services.on_timesync(now, peer, m.tc1, m.ts1, self.time_ns(now)),
                          False),
@@ -172,11 +176,17 @@ class GcsReceiver:
         p = [float(m.param1), float(m.param2), float(m.param3), float(m.param4)]
         self.commands.handle(now, peer, int(m.command), p)
 
+    def _ftp(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
+        if not services.on_ftp(now, peer, m.target_system, m.target_component, m.payload, self.sysid, self.compid):
+            self.counters["wrong_target"] += 1
+
     def _set_mode(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
+        """SET_MODE (deprecated; no COMMAND_ACK exists for it): PX4 layout, or an ArduCopter number < 256."""
         if m.target_system != self.sysid:
             return
         mode = decode_custom_mode(m.custom_mode)
         if mode is None:
-            self.events.emit(now, f"Unknown mode {m.custom_mode}", Severity.WARNING)
+            self.events.emit(now, f"SET_MODE {m.custom_mode} not supported: OFFBOARD, HOLD, TRAJECTORY",
+                             Severity.WARNING, key="mode_unsup", min_interval=1.0)
         else:
             self.on_set_mode(now, mode)

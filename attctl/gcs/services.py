@@ -1,11 +1,17 @@
 """Small MAVLink sub-protocols a ground station expects answered (PX4's mavlink_ftp / mavlink_timesync /
 mission manager counterparts, reduced to what attctl offers).
 
-- FTP: every request gets a NAK (UnknownCommand), so ground stations fall back to the
-  parameter protocol at once instead of waiting for a timeout.
-- TIMESYNC: a request (tc1 = 0) is answered with our time in ns, as PX4 does.
-- Missions: MISSION_REQUEST_LIST is answered with a count of 0 (no missions here).
-- AUTOPILOT_VERSION: capabilities (MAVLink 2, float params, SET_ATTITUDE_TARGET, COMMAND_INT).
+- FTP (PX4's mavlink_ftp.cpp checks, the mavlink.io FTP protocol): a request for another system or
+  component is ignored; opcode 0 (None) is ACKed; ACK/NAK frames (opcode ≥ 128) are responses and never
+  answered; every other request gets a NAK (UnknownCommand), so ground stations fall back to the
+  parameter protocol at once instead of waiting for a timeout (attctl has no file system to offer).
+- TIMESYNC: a request (tc1 = 0) is answered with our time in ns on the clock that time_boot_ms and
+  time_usec count (the daemon's start), as PX4 answers on its boot clock.
+- Missions: MISSION_REQUEST_LIST is answered with a count of 0; an upload (MISSION_COUNT) or
+  MISSION_CLEAR_ALL with MISSION_ACK MAV_MISSION_UNSUPPORTED for that mission type, so ground stations
+  stop at once instead of retrying until they time out.
+- AUTOPILOT_VERSION: capabilities (MAVLink 2, float parameters encoded C-cast, SET_ATTITUDE_TARGET,
+  COMMAND_INT); PROTOCOL_VERSION: MAVLink 2 (200), from 1 (100).
 """
 
 from __future__ import annotations
@@ -15,33 +21,52 @@ from attctl.gcs.links import Peer
 
 MAV = mio.MAV
 
-FTP_NAK = 129
+FTP_ACK, FTP_NAK = 128, 129
 FTP_ERR_UNKNOWN_COMMAND = 7
 CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 FLIGHT_SW_VERSION = 0x00010000
+PROTOCOL_VERSION = (200, 100, 200)  # version, min_version, max_version (MAVLink 2, from MAVLink 1)
+
+
+def ftp_reply(payload: bytes, opcode: int, error: int | None = None) -> bytes:
+    """The 251-byte FTP reply to request `payload`: seq + 1, same session, req_opcode = the request's opcode;
+    `opcode` ACK (no data) or NAK (one error byte)."""
+    pl = bytes(payload)
+    seq = int.from_bytes(pl[0:2], "little") if len(pl) >= 2 else 0
+    out = bytearray(251)
+    out[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
+    out[2] = pl[2] if len(pl) > 2 else 0  # session
+    out[3] = opcode
+    out[5] = pl[3] if len(pl) > 3 else 0  # the request's opcode
+    if error is not None:
+        out[4] = 1  # size of the data: one error byte
+        out[12] = error
+    return bytes(out)
 
 
 def ftp_nak(payload: bytes) -> bytes:
-    """The 251-byte FTP NAK payload answering request `payload` (seq + 1, same session, its opcode)."""
+    """The NAK (UnknownCommand) answering request `payload`."""
+    return ftp_reply(payload, FTP_NAK, FTP_ERR_UNKNOWN_COMMAND)
+
+
+def on_ftp(now: float, peer: Peer, target_system: int, target_component: int, payload: bytes,
+           sysid: int, compid: int) -> bool:
+    """Answer one FILE_TRANSFER_PROTOCOL frame; False when it was not for us (ignored)."""
+    if target_system not in (0, sysid) or target_component not in (0, compid):
+        return False
     pl = bytes(payload)
-    seq = int.from_bytes(pl[0:2], "little") if len(pl) >= 2 else 0
-    nak = bytearray(251)
-    nak[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
-    nak[2] = pl[2] if len(pl) > 2 else 0  # session
-    nak[3] = FTP_NAK
-    nak[4] = 1  # size of the data: one error byte
-    nak[5] = pl[3] if len(pl) > 3 else 0  # the request's opcode
-    nak[12] = FTP_ERR_UNKNOWN_COMMAND
-    return bytes(nak)
-
-
-def on_ftp(now: float, peer: Peer, payload: bytes) -> None:
-    peer.reply(now, "file_transfer_protocol", 0, peer.system, peer.component, ftp_nak(payload))
+    opcode = pl[3] if len(pl) > 3 else 0
+    if opcode >= FTP_ACK:  # a response (ACK/NAK): never answered
+        return True
+    reply = ftp_reply(pl, FTP_ACK) if opcode == 0 else ftp_nak(pl)
+    peer.reply(now, "file_transfer_protocol", 0, peer.system, peer.component, reply)
+    return True
 
 
 def on_timesync(now: float, peer: Peer, tc1: int, ts1: int, our_time_ns: int) -> None:
-    if tc1 == 0:  # a request: answer with our time (ns)
+    if tc1 == 0:  # a request: answer with our time (ns since the daemon's start)
         peer.reply(now, "timesync", our_time_ns, ts1)
 
 
@@ -49,6 +74,45 @@ def on_mission_request_list(now: float, peer: Peer, mission_type: int) -> None:
     peer.reply(now, "mission_count", peer.system, peer.component, 0, mission_type)
 
 
+def on_mission_unsupported(now: float, peer: Peer, mission_type: int) -> None:
+    """MISSION_COUNT (an upload) or MISSION_CLEAR_ALL: attctl flies no missions."""
+    peer.reply(now, "mission_ack", peer.system, peer.component, MAV.MAV_MISSION_UNSUPPORTED, mission_type)
+
+
 def send_autopilot_version(now: float, peer: Peer, sysid: int) -> None:
     peer.reply(now, "autopilot_version", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8),
                0, 0, sysid)
+
+
+def send_protocol_version(now: float, peer: Peer) -> None:
+    peer.reply(now, "protocol_version", *PROTOCOL_VERSION, bytes(8), bytes(8))
+
+
+STATUSTEXT_LEN = 50
+STATUSTEXT_MAX_CHUNKS = 8
+
+
+def statustext_chunks(text: str, chunk_id: int) -> list[tuple[bytes, int, int]]:
+    """STATUSTEXT (text, id, chunk_seq) for `text`, as the STATUSTEXT definition chunks a long text: one
+    message with id 0 when the UTF-8 text fits in 50 bytes; else chunks of at most 50 bytes, cut only
+    between characters, sharing `chunk_id` (1…65535), the last one shorter than 50 bytes (an empty one
+    is added when needed: a NUL ends the text). At most STATUSTEXT_MAX_CHUNKS chunks (longer text is cut)."""
+    raw = text.encode("utf-8")
+    if len(raw) <= STATUSTEXT_LEN:
+        return [(raw, 0, 0)]
+    chunks: list[bytes] = []
+    rest = text
+    while rest and len(chunks) < STATUSTEXT_MAX_CHUNKS:
+        part, used = b"", 0
+        for ch in rest:
+            b = ch.encode("utf-8")
+            if len(part) + len(b) > STATUSTEXT_LEN:
+                break
+            part += b
+            used += 1
+        chunks.append(part)
+        rest = rest[used:]
+    if len(chunks[-1]) == STATUSTEXT_LEN:
+        chunks.append(b"")
+    cid = (chunk_id - 1) % 65535 + 1
+    return [(c, cid, i) for i, c in enumerate(chunks)]

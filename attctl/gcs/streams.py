@@ -35,7 +35,7 @@ class Snapshot:
     angles rad, rates rad/s (zeros before the first state); ref the reference flown; thrust_norm the
     collective thrust / its maximum; controls the four normalised rotor commands; torque_cmd / torque
     the law's demand and what the rotors realise (N·m); healthy: vehicle state fresh and no failsafe;
-    prearm_ok: arming would be allowed now; load_permille: loop compute time / period × 1000;
+    prearm_ok: arming would be allowed now, or the vehicle is armed; load_permille: loop compute time / period × 1000;
     errors: inputs refused so far.
     """
 
@@ -66,16 +66,26 @@ def _heartbeat(s: Snapshot) -> list[Message]:
     return [("heartbeat", s.heartbeat)]
 
 
+#: SYS_STATUS battery fields of a vehicle without a battery monitor: "not measured", not a flat battery.
+VOLTAGE_UNKNOWN, CURRENT_UNKNOWN, REMAINING_UNKNOWN = 0xFFFF, -1, -1
+
+
 def _sys_status(s: Snapshot) -> list[Message]:
-    health = SENSORS if s.healthy else 0
-    if not s.prearm_ok:
-        health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
-    return [("sys_status", (SENSORS, SENSORS, health, s.load_permille, 0, -1, -1, 0, min(s.errors, 65535),
-                            0, 0, 0, 0))]
+    """Sensors present and enabled; healthy while the vehicle state is fresh and no failsafe is on; the
+    pre-arm bit healthy when arming would be allowed, and all the time while armed (as PX4)."""
+    prearm = MAV.MAV_SYS_STATUS_PREARM_CHECK
+    health = (SENSORS & ~prearm if s.healthy else 0) | (prearm if s.prearm_ok else 0)
+    return [("sys_status", (SENSORS, SENSORS, health, s.load_permille, VOLTAGE_UNKNOWN, CURRENT_UNKNOWN,
+                            REMAINING_UNKNOWN, 0, min(s.errors, 65535), 0, 0, 0, 0))]
 
 
 def _attitude(s: Snapshot) -> list[Message]:
     return [("attitude", (s.time_boot_ms, *s.angles, *s.rates))]
+
+
+def _attitude_quaternion(s: Snapshot) -> list[Message]:
+    q = [float(v) for v in euler_to_quat_scalar(*s.angles)]
+    return [("attitude_quaternion", (s.time_boot_ms, *q, *s.rates, [0.0, 0.0, 0.0, 0.0]))]
 
 
 def _attitude_target(s: Snapshot) -> list[Message]:
@@ -103,6 +113,7 @@ BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "heartbeat": _heartbeat,
     "sys_status": _sys_status,
     "attitude": _attitude,
+    "attitude_quaternion": _attitude_quaternion,
     "attitude_target": _attitude_target,
     "servo_output_raw": _servo_output_raw,
     "actuator_output_status": _actuator_output_status,

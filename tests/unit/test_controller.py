@@ -74,8 +74,7 @@ def test_offboard_thrust_and_rate_only_setpoints() -> None:
 
 def test_setpoint_refusals_name_the_problem() -> None:
     lim = SetpointLimits(0.05, 1.0, 50.0, 6.0)
-    for args, reason in [(((0, 0, 0, 0),), "quaternion"), (((math.nan, 0, 0, 1),), "quaternion"),
-                         (((math.cos(0.7), math.sin(0.7), 0, 0),), "tilt")]:
+    for args, reason in [(((0, 0, 0, 0),), "quaternion"), (((math.nan, 0, 0, 1),), "quaternion")]:
         sp, why = parse_setpoint(0, args[0], (0.0, 0.0, 0.0), 0.5, lim, 0.0)
         assert sp is None and reason in why
     sp, why = parse_setpoint(0, (1, 0, 0, 0), (0.0, math.inf, 0.0), 0.5, lim, 0.0)

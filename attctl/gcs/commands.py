@@ -101,11 +101,11 @@ class CommandHandler:
         mode = decode_mode_numbers(main, sub)
         if mode is None:
             self.events.emit(now, f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY",
-                             Severity.WARNING, key="mode_unsup", min_interval=1.0)
+                             Severity.WARNING, key=f"mode_unsup:{main}/{sub}", min_interval=1.0)
             return Result.UNSUPPORTED
         return self.vehicle.set_mode(now, mode, "command")
 
-    def _set_message_interval(self, now: float, peer: Peer, p: list[float]) -> Result:
+    def _set_message_interval(self, now: float, peer: Peer, p: list[float]) -> Result | None:
         msg_id, interval = _int(p[0]), p[1]
         if msg_id == MAV.MAVLINK_MSG_ID_HEARTBEAT:
             self.events.emit(now, "HEARTBEAT rate cannot be changed by command", Severity.WARNING,
@@ -121,9 +121,10 @@ class CommandHandler:
             hz = self.default_rates(name)
         else:
             hz = min(max(1e6 / interval, spec.min_hz), spec.max_hz)
+        self.ack(now, peer, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, Result.ACCEPTED)  # then the parameter's new value
         self.params.set_stream_rate(now, name, hz)
         self.scheduler.restart((name,), now)
-        return Result.ACCEPTED
+        return None
 
     def interval_us(self, msg_id: int) -> int:
         """MESSAGE_INTERVAL.interval_us of a message: its period, −1 when stopped, 0 when not available."""

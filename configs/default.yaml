@@ -91,3 +91,6 @@ telemetry:
 record:
   tlog: null
   state_file: null
+params:
+  store: true
+  file: null

@@ -6,6 +6,7 @@ bounded waits on messages, no fixed sleeps for what can be waited on. Each test 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
@@ -322,10 +323,8 @@ def test_signing_replay_on_the_other_link_and_unsigned_senders(tmp_path: Path) -
         got = []
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
-            try:
+            with contextlib.suppress(TimeoutError):
                 got.append(stranger.recvfrom(65535)[0])
-            except TimeoutError:
-                pass
         assert got == []  # not a peer: no PARAM_VALUE, no heartbeat, nothing
         _drain(m)
         m.mav.param_request_read_send(1, 1, b"ATC_K1", -1)

@@ -34,11 +34,18 @@ def _spawn(tmp_path: Path, port: int):
     if not MAVPROXY.exists() and shutil.which("mavproxy.py") is None:
         pytest.fail("MAVProxy is not installed: `make test` installs it (pip install --no-deps MAVProxy)")
     exe = str(MAVPROXY) if MAVPROXY.exists() else "mavproxy.py"
-    c = pexpect.spawn(exe, [f"--master=udpin:127.0.0.1:{port}", "--default-modules=param,mode,arm,link"],
+    c = pexpect.spawn(exe, [f"--master=udpin:127.0.0.1:{port}", "--default-modules=param,mode,arm,link,cmdlong"],
                       encoding="utf-8", timeout=20, cwd=str(tmp_path), env={"PATH": str(Path(PY).parent),
                                                                               "HOME": str(tmp_path)})
     c.logfile_read = open(tmp_path / "mavproxy.out", "w")  # noqa: SIM115
     return c
+
+
+def _expect_all(c, patterns: list[str]) -> None:
+    """Each of `patterns`, in whatever order MAVProxy prints them."""
+    todo = list(patterns)
+    while todo:
+        todo.pop(c.expect(todo))
 
 
 def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
@@ -47,7 +54,7 @@ def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
     try:
         c.expect("Detected vehicle 1:1")
         c.sendline("set param_ftp False")
-        c.expect("Received 19 parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
+        c.expect("Received 20 parameters", timeout=30)  # the parameter protocol, as MAVProxy does at start
         c.sendline("param fetch")
         c.expect("Requested parameter list")
         c.sendline("param show ATC_*")
@@ -61,12 +68,17 @@ def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
         c.sendline("arm throttle")
         c.expect("COMPONENT_ARM_DISARM: ACCEPTED")
         c.sendline("status ATTITUDE")
-        c.expect(r"ATTITUDE \{time_boot_ms : \d+, roll : ")
-        c.sendline("mode AUTO")  # ArduCopter-style AUTO → TRAJECTORY
-        c.expect("DO_SET_MODE: ACCEPTED")
-        c.sendline("mode LOITER")  # → HOLD
-        c.expect("DO_SET_MODE: ACCEPTED")
-        c.sendline("mode GUIDED")  # → OFFBOARD, refused without a setpoint stream
+        c.expect(r"LOITER> \d+: ATTITUDE \{time_boot_ms : \d+, roll : ")  # HOLD shown as LOITER
+        # A PX4 vehicle: MAVProxy names our modes the PX4 way (HOLD = LOITER, TRAJECTORY = MISSION); its
+        # `mode NAME` is broken for PX4 (it hands pymavlink's px4_map tuple to set_mode_px4), so the README
+        # switches modes with MAV_CMD_DO_SET_MODE: custom-mode flag 1, PX4 main, sub.
+        c.sendline("long DO_SET_MODE 1 4 4")  # TRAJECTORY
+        _expect_all(c, ["DO_SET_MODE: ACCEPTED", "Mode MISSION"])
+        c.sendline("long DO_SET_MODE 1 4 3")  # HOLD
+        _expect_all(c, ["DO_SET_MODE: ACCEPTED", "Mode LOITER"])
+        c.sendline("long DO_SET_MODE 1 3 0")  # PX4 POSCTL: not ours
+        c.expect("DO_SET_MODE: UNSUPPORTED")
+        c.sendline("long DO_SET_MODE 1 6 0")  # OFFBOARD, refused without a setpoint stream
         c.expect("DO_SET_MODE: TEMPORARILY_REJECTED")
         c.sendline("disarm")
         c.expect("COMPONENT_ARM_DISARM: ACCEPTED")

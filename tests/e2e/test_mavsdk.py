@@ -1,60 +1,83 @@
-"""MAVSDK-Python (gRPC wrapper + its bundled mavsdk_server) driving the daemon as its docs say:
-connect, telemetry, parameters, arm, offboard attitude start/stop, disarm."""
+"""MAVSDK-Python 4.x (the native binding, `pip install mavsdk`) driving the daemon as its docs say:
+connect, telemetry (incl. attitude_quaternion, which needs ATTITUDE_QUATERNION), parameters, arm,
+offboard attitude start/stop, disarm, and a request for a mode that is not ours (PX4 POSCTL).
+
+MAVSDK-Python 4.x has no MAVLink 2 signing API (neither Configuration nor any plugin sets a key), so
+there is no signed MAVSDK session here; signing is tested with pymavlink (tests/integration/test_conformance.py).
+"""
 
 from __future__ import annotations
 
 import asyncio
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
-from daemon_harness import free_tcp_port, free_udp_port, start_daemon, start_sitl  # noqa: E402
+from daemon_harness import free_udp_port, start_daemon, start_sitl  # noqa: E402
 
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", FutureWarning)
-    mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk import System  # noqa: E402
-    from mavsdk.offboard import Attitude  # noqa: E402
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402
+from mavsdk.asyncio.plugins.manual_control import ManualControlAsync, ManualControlError  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 
-async def _session(port: int, grpc_port: int) -> dict:
+async def _first(gen):
+    async for x in gen:
+        return x
+
+
+async def _until(gen, cond):
+    async for x in gen:
+        if cond(x):
+            return x
+
+
+async def _session(port: int) -> dict:
     out: dict = {}
-    drone = System(port=grpc_port)
-    await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
-    async for st in drone.core.connection_state():
-        if st.is_connected:
-            break
-    out["k1"] = await drone.param.get_param_float("ATC_K1")
-    await drone.param.set_param_float("ATC_K1", 2.5)
-    out["k1_after"] = await drone.param.get_param_float("ATC_K1")
-    await drone.action.arm()
-    async for armed in drone.telemetry.armed():
-        if armed:
-            break
-    await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
-    await drone.offboard.start()
-    for _ in range(60):
-        await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
-        await asyncio.sleep(0.05)
-    async for fm in drone.telemetry.flight_mode():
-        out["mode_offboard"] = str(fm)
-        break
-    async for e in drone.telemetry.attitude_euler():
-        out["roll_deg"] = e.roll_deg
-        break
-    await drone.offboard.stop()
-    await asyncio.sleep(1.5)
-    async for fm in drone.telemetry.flight_mode():
-        out["mode_after"] = str(fm)
-        break
-    await drone.action.disarm()
-    async for armed in drone.telemetry.armed():
-        if not armed:
-            break
-    out["disarmed"] = True
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        drone = await sdk.first_autopilot(timeout_s=30.0)
+        assert drone is not None, "MAVSDK found no autopilot"
+        out["autopilot"] = int(await drone.autopilot_type())
+        action, offboard = ActionAsync(drone), OffboardAsync(drone)
+        param, tel = ParamAsync(drone), TelemetryAsync(drone)
+        out["k1"] = await param.get_param_float("ATC_K1")
+        await param.set_param_float("ATC_K1", 2.5)
+        out["k1_after"] = await param.get_param_float("ATC_K1")
+        q = await asyncio.wait_for(_first(tel.subscribe_attitude_quaternion()), 10)
+        out["quat_norm"] = q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z
+        out["mode_start"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        try:
+            await action.arm()
+        except ActionError as exc:  # the vehicle state may not be there yet: once more
+            out["arm_retry"] = str(exc)
+            await asyncio.sleep(1.0)
+            await action.arm()
+        await asyncio.wait_for(_until(tel.subscribe_armed(), bool), 10)
+        try:  # PX4 POSCTL (3, 0) is not ours: refused (it used to start the trajectory)
+            await ManualControlAsync(drone).start_position_control()
+            out["posctl"] = "accepted"
+        except ManualControlError as exc:
+            out["posctl"] = str(exc)
+        out["mode_after_posctl"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+        await offboard.start()
+        for _ in range(60):
+            await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+            await asyncio.sleep(0.05)
+        out["mode_offboard"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        out["roll_deg"] = (await asyncio.wait_for(_first(tel.subscribe_attitude_euler()), 10)).roll_deg
+        await offboard.stop()
+        out["mode_after"] = await asyncio.wait_for(_until(tel.subscribe_flight_mode(),
+                                                          lambda m: m != FlightMode.OFFBOARD), 10)
+        await action.disarm()
+        await asyncio.wait_for(_until(tel.subscribe_armed(), lambda a: not a), 10)
+        out["disarmed"] = True
     return out
 
 
@@ -63,14 +86,18 @@ def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
     sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
     d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
     try:
-        out = asyncio.run(asyncio.wait_for(_session(off_port, free_tcp_port()), 90))
+        out = asyncio.run(asyncio.wait_for(_session(off_port), 90))
     finally:
         d.close()
         sitl.close()
+    assert out["autopilot"] == Autopilot.PX4, out  # MAV_AUTOPILOT_PX4: MAVSDK treats us as PX4
+    assert out["posctl"] != "accepted" and out["mode_after_posctl"] == FlightMode.HOLD, out
     assert out["k1"] == 2.0 and out["k1_after"] == 2.5
-    assert out["mode_offboard"] == "OFFBOARD"
+    assert abs(out["quat_norm"] - 1.0) < 1e-3, out  # ATTITUDE_QUATERNION reaches attitude_quaternion()
+    assert out["mode_start"] == FlightMode.HOLD, out
+    assert out["mode_offboard"] == FlightMode.OFFBOARD, out
     assert abs(out["roll_deg"] - 10.0) < 1.0, out
-    assert out["mode_after"] == "HOLD"
+    assert out["mode_after"] == FlightMode.HOLD, out
     assert out["disarmed"]
     log = d.text()
     assert "Mode OFFBOARD (command)" in log and "Mode HOLD (command)" in log
@@ -86,8 +113,8 @@ def test_readme_mavsdk_example_runs(tmp_path: Path) -> None:
     sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
     d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
     try:
-        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"), f"udpin://127.0.0.1:{off_port}",
-                              str(free_tcp_port())], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"), f"udpin://127.0.0.1:{off_port}"],
+                             capture_output=True, text=True, timeout=120, cwd=ROOT)
     finally:
         d.close()
         sitl.close()

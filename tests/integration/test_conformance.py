@@ -69,6 +69,11 @@ def _ack_and_text(m, command: int, needle: str, timeout: float = 3.0):
     return ack, text
 
 
+def _accepted(m, command: int) -> None:
+    ack = _ack(m, command, 8.0)
+    assert ack is not None and ack.result == 0, ack
+
+
 def _drain(m) -> None:
     while m.recv_match(blocking=False) is not None:
         pass
@@ -418,11 +423,11 @@ def test_px4_modes_not_ours_refused_and_repeated_mode_changes_nothing(flying) ->
         assert said, name
     assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == HOLD) is not None
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
-    assert _ack(m, SET_MODE).result == 0
+    _accepted(m, SET_MODE)
     assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == TRAJECTORY) is not None
     time.sleep(1.0)  # fly the trajectory for a while: its reference moves away from t = 0
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
-    assert _ack(m, SET_MODE).result == 0
+    _accepted(m, SET_MODE)
     mt = d.text().count("Mode TRAJECTORY (command)")
     t_second = float(read_state(state)["t"][-1])
     assert wait_sim_time(state, t_second + 0.5, 15)
@@ -445,7 +450,7 @@ def test_setpoint_loss_replaces_offboard_with_hold(flying) -> None:
     q = _q_roll(0.2)
     _stream(m, q, 0.3)
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    assert _ack(m, SET_MODE).result == 0
+    _accepted(m, SET_MODE)
     _stream(m, q, 0.5)
     hb = recv(m, "HEARTBEAT", 5, lambda h: main_mode(h) == HOLD)  # setpoints stopped
     assert hb is not None and hb.system_status == common.MAV_STATE_CRITICAL, hb
@@ -457,7 +462,7 @@ def test_setpoint_loss_replaces_offboard_with_hold(flying) -> None:
     assert hb is not None and main_mode(hb) == HOLD  # no automatic resume
     _stream(m, q, 0.2)
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    assert _ack(m, SET_MODE).result == 0
+    _accepted(m, SET_MODE)
     _stream(m, q, 0.5)
     hb = recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == OFFBOARD)
     assert hb is not None and hb.system_status == common.MAV_STATE_ACTIVE
@@ -470,7 +475,7 @@ def test_set_attitude_target_as_px4(flying) -> None:
     d, m, _ = flying
     _stream(m, [1, 0, 0, 0], 0.3, thrust=0.9, type_mask=32, thrust_body=(0.0, 0.0, -0.3))
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
-    assert _ack(m, SET_MODE).result == 0
+    _accepted(m, SET_MODE)
     _stream(m, [1, 0, 0, 0], 1.0, rates=(1.0, 0.0, 0.0), thrust=0.9, type_mask=32, thrust_body=(0.0, 0.0, -0.3))
     _drain(m)
     _stream(m, [1, 0, 0, 0], 0.3, rates=(1.0, 0.0, 0.0), thrust=0.9, type_mask=32, thrust_body=(0.0, 0.0, -0.3))

@@ -106,7 +106,7 @@ def test_gcs_session(tmp_path: Path) -> None:
     m = gcs(gcs_port)
     try:
         hb = recv(m, "HEARTBEAT", 10, lambda h: h.system_status == 3)  # STANDBY: vehicle state flowing
-        assert hb is not None and hb.type == 2 and hb.autopilot == 0
+        assert hb is not None and hb.type == 2 and hb.autopilot == 12  # MAV_AUTOPILOT_PX4 (mavlink.autopilot)
         assert main_mode(hb) == (4, 3)
         assert not hb.base_mode & ARMED
         # parameter protocol
@@ -164,7 +164,7 @@ def test_gcs_session(tmp_path: Path) -> None:
         hbs = [x for x in msgs if x.get_type() == "HEARTBEAT"]
         assert hbs and all(main_mode(h) == (6, 0) for h in hbs)
 
-        # setpoint loss → HOLD (level) within one tick of the timeout; then recovery
+        # setpoint loss → HOLD (level) within one tick of the timeout; OFFBOARD requested again → recovery
         time.sleep(1.5)
         assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == (4, 3)) is not None
         att = latest(m, "ATTITUDE")
@@ -174,7 +174,10 @@ def test_gcs_session(tmp_path: Path) -> None:
         assert mt, txt[-2000:]
         t_det, t_last, timeout = map(float, mt.groups())
         assert timeout < t_det - t_last <= timeout + 1e-3 + 1e-9
-        _stream_setpoint(m, _q_roll(-0.2), 2.0)
+        _stream_setpoint(m, _q_roll(-0.2), 0.3)
+        m.mav.command_long_send(1, 1, MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+        assert recv(m, "COMMAND_ACK", 3, lambda a: a.command == MAV_CMD_DO_SET_MODE and a.result == 0)
+        _stream_setpoint(m, _q_roll(-0.2), 1.7)
         while m.recv_match(blocking=False) is not None:
             pass
         _stream_setpoint(m, _q_roll(-0.2), 1.2)
@@ -330,7 +333,8 @@ def test_bad_input_refused_loop_unaffected(tmp_path: Path) -> None:
         assert d.interrupt() == 0
         stats = final_stats(d.text())
         c = stats["counters"]
-        assert c.get("setpoint_rejected", 0) >= 7, c
+        assert c.get("setpoint_rejected", 0) >= 6, c
+        assert c.get("setpoint_tilt_clamped", 0) >= 1, c  # beyond ATC_MAX_TILT: clamped, not refused
         assert c.get("wrong_target", 0) >= 1, c
         assert c.get("param_refused", 0) >= 4, c
         assert c.get("gcs_malformed", 0) >= 250, c

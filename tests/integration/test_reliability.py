@@ -141,10 +141,11 @@ class Packets:
         if kind == 2:  # type_mask ignoring everything (the largest uint8), tilt beyond the limit
             if r.random() < 0.5:
                 msg = m.set_attitude_target_encode(0, 1, 1, 255, [h(), h(), h(), h()], h(), h(), h(), h())
-            else:
+            else:  # tilt beyond the limit: clamped (taken) and counted, as PX4 limits it
                 phi = float(r.uniform(1.6, 3.1))
                 msg = m.set_attitude_target_encode(0, 1, 1, 7, [math.cos(phi / 2), math.sin(phi / 2), 0.0, 0.0],
                                                    0.0, 0.0, 0.0, 0.5)
+                return "setpoint_tilt_clamped", self.pack(msg)
             return "setpoint_rejected", self.pack(msg)
         if kind == 3:  # other vehicle / other component
             ts, tc = self.pick(((2, 1), (255, 1), (1, 2), (1, 250), (42, 0)))
@@ -171,8 +172,10 @@ class Packets:
                                                                  h(), h(), h(), h(), h(), h()))
         if kind == 6:  # mode change to non-finite / unknown main-sub numbers (param1 valid)
             p2, p3 = self.pick(((h(), 0.0), (6.0 + 250.0, 0.0), (4.0, h()), (4.0, 9.0), (h(), h())))
-            return "ack_denied", self.pack(m.command_long_encode(1, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, p2, p3,
-                                                                 h(), h(), h(), h()))
+            # valid PX4 numbers of a mode that is not ours (AUTO.PRECLAND) are UNSUPPORTED, the rest DENIED
+            kind_ack = "ack_other" if (p2, p3) == (4.0, 9.0) else "ack_denied"
+            return kind_ack, self.pack(m.command_long_encode(1, 1, MAV_CMD_DO_SET_MODE, 0, 1.0, p2, p3,
+                                                             h(), h(), h(), h()))
         if kind == 7:  # message interval / request of unknown or non-finite ids; unknown commands
             sub = int(r.integers(3))
             if sub == 0:
@@ -360,7 +363,9 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path) -> None:
         assert 0.99 * expect["wrong_target"] <= c.get("wrong_target", 0) <= expect["wrong_target"]
         assert 0.99 * expect["param_refused"] <= c.get("param_refused", 0) <= expect["param_refused"]
         assert 0.99 * expect["param_unknown"] <= c.get("param_unknown", 0) <= expect["param_unknown"]
-        assert c.get("setpoints", 0) == 0, c  # no hostile setpoint was taken
+        # no hostile setpoint was taken, but those clamped to the tilt limit
+        assert 0.99 * expect["setpoint_tilt_clamped"] <= c.get("setpoint_tilt_clamped", 0) \
+            == c.get("setpoints", 0) <= expect["setpoint_tilt_clamped"], c
         # the actuator commands: in the state record, seen by the fuzzer (a sim peer) and applied by the SITL
         cols = read_state(state)
         w = np.array([cols[k] for k in ("w1", "w2", "w3", "w4")])
@@ -640,7 +645,7 @@ def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path) -> Non
 def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
     """The GCS streams setpoints in OFFBOARD, then goes silent (socket closed, no heartbeats): the daemon
     keeps flying, falls back to HOLD (level) one setpoint timeout later and says so; a GCS coming back
-    finds it armed and ACTIVE in HOLD."""
+    finds it armed in HOLD, in the setpoint-loss failsafe (CRITICAL)."""
     sim_port, gcs_port = free_udp_port(), free_udp_port()
     state = tmp_path / "state.csv"
     sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
@@ -669,7 +674,8 @@ def test_gcs_gone_silent_keeps_flying_offboard_to_hold(tmp_path: Path) -> None:
         assert d.alive()
         m2 = gcs(gcs_port)
         hb = recv(m2, "HEARTBEAT", 3)
-        assert hb is not None and hb.system_status == 4 and hb.base_mode & ARMED and main_mode(hb) == HOLD, hb
+        # HOLD and, as PX4 reports an active failsafe, CRITICAL until the operator requests a mode
+        assert hb is not None and hb.system_status == 5 and hb.base_mode & ARMED and main_mode(hb) == HOLD, hb
         mt = re.search(r"setpoint loss detected at t=([\d.]+) s \(last setpoint t=([\d.]+) s, timeout ([\d.]+)",
                        d.text())
         assert mt, d.text()[-2000:]

@@ -1,6 +1,7 @@
-# Signed GCS and offboard links (MAVLink 2 signing): unsigned or wrongly signed commands,
-# setpoints and parameter writes are refused; telemetry still flows to every ground station.
-# The sim link is never signed.
+# Signed GCS and offboard links (MAVLink 2 signing): unsigned, wrongly signed, replayed or stale
+# packets are refused (an unsigned HEARTBEAT is only noted for link liveness) and their senders get
+# no answer; telemetry still flows to the configured ground-station and offboard addresses and to
+# signed peers. The sim link is never signed.
 #
 # Create the key file first (either form works; keep it private):
 #   python3 -c "import secrets; print(secrets.token_hex(32))" > attctl-signing.key   # 32 random bytes as 64 hex digits
@@ -14,4 +15,4 @@
 # The file holds 32 raw bytes, 64 hex digits or a passphrase (attctl.mavlink_io.signing_key_from_file).
 signing:
   key_file: attctl-signing.key   # relative to the working directory
-  link_id: 1                     # our MAVLink 2 signing link id
+  link_id: 1                     # our signing link id on the GCS link; the offboard link uses 2

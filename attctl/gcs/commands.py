@@ -8,9 +8,9 @@ broadcast (target_system 0) may carry is the receiver's check (PX4's rule).
 As PX4's mavlink_receiver / commander:
 - ARM_DISARM: param1 1 arms, 0 disarms, anything else DENIED; param2 21196 is force-arm
   (named in the notices; it overrides none of our refusals, see `Commander.arm`).
-- DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED; param2/param3 are PX4
-  main/sub numbers, and only ours are accepted (modes that are not ours: UNSUPPORTED
-  with a STATUSTEXT naming the PX4 mode).
+- DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and param2/param3 be
+  integers 0…255 (else DENIED); they are PX4 main/sub numbers, and only ours are accepted
+  (modes that are not ours: UNSUPPORTED with a STATUSTEXT naming the PX4 mode).
 - SET_MESSAGE_INTERVAL: HEARTBEAT cannot be changed (FAILED, as PX4); an unknown message
   FAILED; interval −1 stops the stream, 0 restores its configured default, otherwise
   1e6/interval Hz clamped to the stream's ATC_SR_* range. Rates are global (both links):
@@ -99,6 +99,10 @@ class CommandHandler:
                              key="mode_bad", min_interval=1.0)
             return Result.DENIED
         main, sub = _int(p[1]), _int(p[2])
+        if not (0 <= main <= 255 and 0 <= sub <= 255 and p[1] == main and p[2] == sub):
+            self.events.emit(now, "DO_SET_MODE refused: mode numbers must be integers 0…255", Severity.WARNING,
+                             key="mode_bad", min_interval=1.0)
+            return Result.DENIED
         mode = decode_mode_numbers(main, sub)
         if mode is None:
             self.events.emit(now, f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY",

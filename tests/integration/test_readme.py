@@ -29,7 +29,7 @@ def test_readme_has_the_two_commands() -> None:
 
 def test_readme_mavproxy_commands_are_the_e2e_ones() -> None:
     e2e = (ROOT / "tests" / "e2e" / "test_mavproxy.py").read_text()
-    head = "mavproxy.py --master=udpin:127.0.0.1:14550 --default-modules=param,mode,arm,link\n"
+    head = "mavproxy.py --master=udpin:127.0.0.1:14550 --default-modules=param,mode,arm,link,cmdlong\n"
     assert head.strip().split(" ", 1)[1].split(" ")[1] in e2e  # the same module list
     block = README.read_text().split(head, 1)[1].split("```", 1)[0]
     for line in block.strip().splitlines():

@@ -61,7 +61,8 @@ NAN, INF = float("nan"), float("inf")
 HOSTILE = (NAN, INF, -INF, 1e38, -1e38, 3.0e38)
 PARAM_NAMES = ("ATC_LAW", "ATC_K1", "ATC_K2", "ATC_EXP_NUM", "ATC_EXP_DEN", "ATC_SMOOTH_L", "ATC_REF_BW",
                "ATC_REF_RATE", "ATC_REF_ACC", "ATC_MAX_TILT", "ATC_SP_TIMEOUT", "ATC_ST_TIMEOUT", "ATC_SR_HBEAT",
-               "ATC_SR_SYS", "ATC_SR_ATT", "ATC_SR_ATT_TGT", "ATC_SR_SERVO", "ATC_SR_ACT", "ATC_SR_DEBUG")
+               "ATC_SR_SYS", "ATC_SR_ATT", "ATC_SR_ATT_TGT", "ATC_SR_SERVO", "ATC_SR_ACT", "ATC_SR_DEBUG",
+               "ATC_SR_ATT_Q")
 
 
 # ---------------------------------------------------------------------------------- packet factory
@@ -189,7 +190,7 @@ class Packets:
             return "ack_other", self.pack(msg)
         # kind 8: parameter reads of unknown names / hostile indices, SET_MODE to unknown modes
         if r.random() < 0.5:
-            idx = int(self.pick((-1, 19, 200, 32767, -32768)))
+            idx = int(self.pick((-1, len(PARAM_NAMES), 200, 32767, -32768)))  # one past the last, …
             msg = m.param_request_read_encode(1, 1, b"NOPE_" + bytes([65 + int(r.integers(26))]), idx)
             return "param_unknown", self.pack(msg)
         return "set_mode_unknown", self.pack(m.set_mode_encode(1, 1, int(self.pick((7, 99, 255, 0xFFFFFFFF,

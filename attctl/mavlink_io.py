@@ -1,4 +1,4 @@
-"""The only module that imports pymavlink: UDP links, MAVLink 2 codec, signing, tlog.
+"""The only module that imports pymavlink: UDP links, MAVLink 2 codec, signing (checked by attctl.signing), tlog.
 
 Everything above this module (the daemon, the SITL server) deals in plain
 values and pymavlink message objects returned from `decode()` (attribute
@@ -17,7 +17,6 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import errno  # noqa: E402
-import hashlib  # noqa: E402
 import socket  # noqa: E402
 import struct  # noqa: E402
 import time  # noqa: E402
@@ -28,7 +27,7 @@ from typing import Any  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from attctl.signing import IFLAG_SIGNED, SIGNATURE_LEN, SigningState  # noqa: E402
+from attctl.signing import IFLAG_SIGNED, SIGNATURE_LEN, SigningState, signing_key_from_file  # noqa: E402, F401
 
 #: The dialect module, for constants (mavlink.MAV_CMD_..., mavlink.MAV_RESULT_...).
 MAV = mavlink
@@ -257,23 +256,6 @@ def _same_addr(a: tuple, b: tuple) -> bool:
     ha = "127.0.0.1" if a[0] == "localhost" else a[0]
     hb = "127.0.0.1" if b[0] == "localhost" else b[0]
     return ha == hb and a[1] == b[1]
-
-
-def signing_key_from_file(path: str | Path) -> bytes:
-    """The 32-byte signing key: a file holding 32 raw bytes, 64 hex digits, or a passphrase
-    (hashed with SHA-256, as MAVProxy's `signing setup PASSPHRASE` does)."""
-    raw = Path(path).read_bytes()
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", errors="strict").strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text)
-        except ValueError:
-            pass
-    if not text:
-        raise ValueError(f"signing key file {path} is empty")
-    return hashlib.sha256(text.encode()).digest()
 
 
 class MavCodec:

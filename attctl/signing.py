@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 #: The MAVLink signing epoch (2015-01-01 00:00:00 UTC) in Unix seconds.
 EPOCH_2015 = 1420070400
@@ -104,3 +105,20 @@ class SigningState:
             self.timestamp = ts
         self.accepted += 1
         return "signed"
+
+
+def signing_key_from_file(path: str | Path) -> bytes:
+    """The 32-byte signing key: a file holding 32 raw bytes, 64 hex digits, or a passphrase
+    (hashed with SHA-256, as MAVProxy's `signing setup PASSPHRASE` does)."""
+    raw = Path(path).read_bytes()
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("utf-8", errors="strict").strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    if not text:
+        raise ValueError(f"signing key file {path} is empty")
+    return hashlib.sha256(text.encode()).digest()

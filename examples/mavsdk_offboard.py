@@ -24,6 +24,9 @@ async def main(address: str) -> None:
         param, telemetry = ParamAsync(drone), TelemetryAsync(drone)
         print("ATC_LAW =", await param.get_param_float("ATC_LAW"))  # 2 = NFTBSC
         await param.set_param_float("ATC_K1", 2.5)                 # live tuning
+        async for health in telemetry.subscribe_health():           # SYS_STATUS pre-arm bit: vehicle state
+            if health.is_armable:                                    # is flowing, arming will be accepted
+                break
         await action.arm()
         await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))  # roll 10°, thrust 0.5
         await offboard.start()                                       # → OFFBOARD

@@ -19,7 +19,7 @@ from daemon_harness import free_udp_port, start_daemon, start_sitl  # noqa: E402
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.manual_control import ManualControlAsync, ManualControlError  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
@@ -52,12 +52,9 @@ async def _session(port: int) -> dict:
         q = await asyncio.wait_for(_first(tel.subscribe_attitude_quaternion()), 10)
         out["quat_norm"] = q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z
         out["mode_start"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
-        try:
-            await action.arm()
-        except ActionError as exc:  # the vehicle state may not be there yet: once more
-            out["arm_retry"] = str(exc)
-            await asyncio.sleep(1.0)
-            await action.arm()
+        # SYS_STATUS's pre-arm bit: healthy once the vehicle state flows (arming would be accepted)
+        await asyncio.wait_for(_until(tel.subscribe_health(), lambda h: h.is_armable), 15)
+        await action.arm()
         await asyncio.wait_for(_until(tel.subscribe_armed(), bool), 10)
         try:  # PX4 POSCTL (3, 0) is not ours: refused (it used to start the trajectory)
             await ManualControlAsync(drone).start_position_control()

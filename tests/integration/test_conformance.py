@@ -79,6 +79,14 @@ def _drain(m) -> None:
         pass
 
 
+def _read_for(m, seconds: float) -> None:
+    """Keep reading (and dropping) for `seconds`: ~200 telemetry datagrams a second fill a UDP receive buffer
+    in about a second, after which the kernel would drop the very answer a test waits for."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m.recv_match(blocking=True, timeout=0.05)
+
+
 # ------------------------------------------------------------------ a daemon without a vehicle, shared
 @pytest.fixture(scope="module")
 def bare(tmp_path_factory):
@@ -409,7 +417,7 @@ def _stream(m, q, seconds: float, rates=(0.0, 0.0, 0.0), thrust: float = 0.5, ty
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         m.mav.send(pk(0, 1, 1, type_mask, q, *rates, thrust, thrust_body))
-        time.sleep(0.02)
+        _read_for(m, 0.02)  # a ground station reads its socket; so do we
 
 
 def test_px4_modes_not_ours_refused_and_repeated_mode_changes_nothing(flying) -> None:
@@ -425,7 +433,7 @@ def test_px4_modes_not_ours_refused_and_repeated_mode_changes_nothing(flying) ->
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
     _accepted(m, SET_MODE)
     assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == TRAJECTORY) is not None
-    time.sleep(1.0)  # fly the trajectory for a while: its reference moves away from t = 0
+    _read_for(m, 1.0)  # fly the trajectory for a while: its reference moves away from t = 0
     m.mav.command_long_send(1, 1, SET_MODE, 0, 1, 4, 4, 0, 0, 0, 0)
     _accepted(m, SET_MODE)
     mt = d.text().count("Mode TRAJECTORY (command)")

@@ -21,9 +21,9 @@ from attctl.logs import FORMATS, LEVELS, setup_logging
 DELEGATED = {
     "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
     "telemetry": ("attctl.telemetry.cli", "subscribe to the Zenoh telemetry and print it"),
-    "montecarlo": ("sitl.montecarlo", "vectorised Monte Carlo robustness study"),
-    "demo": ("attctl.demo", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
-    "bench": ("sitl.bench", "performance figures"),
+    "montecarlo": ("sitl.montecarlo.cli", "vectorised Monte Carlo robustness study"),
+    "demo": ("attctl.demo.cli", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
+    "bench": ("attctl.bench.cli", "performance figures"),
 }
 
 

@@ -1,7 +1,7 @@
 """Fly an attitude step through attctl with MAVSDK-Python 4.x (the native binding, `pip install mavsdk`).
 
 Start `attctl sitl` and `attctl run` first; the daemon sends to offboard apps on udp 14540.
-Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540]
+Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540 | udpout://HOST:PORT]
 """
 
 import asyncio

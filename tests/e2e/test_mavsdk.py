@@ -9,13 +9,10 @@ there is no signed MAVSDK session here; signing is tested with pymavlink (tests/
 from __future__ import annotations
 
 import asyncio
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
-from daemon_harness import free_udp_port, start_daemon, start_sitl  # noqa: E402
+from testkit import Harness
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -38,9 +35,10 @@ async def _until(gen, cond):
 
 
 async def _session(port: int) -> dict:
+    """MAVSDK on udpout to the daemon's offboard port: it speaks first, the daemon answers whoever talks to it."""
     out: dict = {}
     async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
         drone = await sdk.first_autopilot(timeout_s=30.0)
         assert drone is not None, "MAVSDK found no autopilot"
         out["autopilot"] = int(await drone.autopilot_type())
@@ -78,12 +76,11 @@ async def _session(port: int) -> dict:
     return out
 
 
-def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
-    sim_port, off_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
+def test_mavsdk_offboard_attitude(tmp_path: Path, harness: Harness) -> None:
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None)
     try:
-        out = asyncio.run(asyncio.wait_for(_session(off_port), 90))
+        out = asyncio.run(asyncio.wait_for(_session(d.ready["offboard_local_port"]), 90))
     finally:
         d.close()
         sitl.close()
@@ -100,17 +97,17 @@ def test_mavsdk_offboard_attitude(tmp_path: Path) -> None:
     assert "Mode OFFBOARD (command)" in log and "Mode HOLD (command)" in log
 
 
-def test_readme_mavsdk_example_runs(tmp_path: Path) -> None:
+def test_readme_mavsdk_example_runs(tmp_path: Path, harness: Harness) -> None:
     """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon."""
     import subprocess
 
-    from daemon_harness import PY, ROOT
+    from testkit import PY, ROOT
 
-    sim_port, off_port = free_udp_port(), free_udp_port()
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, free_udp_port(), f"links.offboard=udpout:127.0.0.1:{off_port}")
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    d = harness.daemon(sitl, None)
     try:
-        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"), f"udpin://127.0.0.1:{off_port}"],
+        out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"),
+                              f"udpout://127.0.0.1:{d.ready['offboard_local_port']}"],
                              capture_output=True, text=True, timeout=120, cwd=ROOT)
     finally:
         d.close()

@@ -1,7 +1,8 @@
 """MAVLink conformance (issue 12): the daemon as a real client sees it, over loopback UDP.
 
-Real `python -m attctl run` (and `python -m sitl` where the vehicle must fly), real pymavlink clients;
-bounded waits on messages, no fixed sleeps for what can be waited on. Each test names the finding it covers.
+Real `python -m attctl run` (and `python -m sitl` where the vehicle must fly) started through the test
+harness (tests/testkit.py), real pymavlink clients; bounded waits on messages, no fixed sleeps for what
+can be waited on. Each test names the finding it covers.
 """
 
 from __future__ import annotations
@@ -9,26 +10,13 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import socket
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from testkit import Harness, final_stats, gcs_port, main_mode, read_state, recv, wait_sim_time
 
-sys.path.insert(0, str(Path(__file__).parent))
-from daemon_harness import (  # noqa: E402
-    daemon_local_ports,
-    final_stats,
-    free_udp_port,
-    gcs,
-    main_mode,
-    read_state,
-    recv,
-    start_daemon,
-    start_sitl,
-    wait_sim_time,
-)
+from attctl import procs
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
@@ -90,18 +78,17 @@ def _read_for(m, seconds: float) -> None:
 # ------------------------------------------------------------------ a daemon without a vehicle, shared
 @pytest.fixture(scope="module")
 def bare(tmp_path_factory):
-    """One daemon (no SITL: GCS protocol only) and a pymavlink ground station on its GCS link, plus the
-    offboard link's port so that a second client can listen there."""
-    tmp = tmp_path_factory.mktemp("bare")
-    gcs_port, off_port = free_udp_port(), free_udp_port()
-    d = start_daemon(tmp, free_udp_port(), gcs_port, f"links.offboard=udpout:127.0.0.1:{off_port}")
-    m = gcs(gcs_port)
+    """One daemon (no SITL: the GCS protocol only) and a pymavlink ground station on its GCS link, plus a
+    second client that talks to the offboard link (the daemon answers whoever talks to it)."""
+    h = Harness(tmp_path_factory.mktemp("bare"))
     try:
+        m = h.gcs()
+        d = h.daemon(procs.port_of(h.udp_socket()), m)
         assert m.wait_heartbeat(timeout=15), d.text()[-1500:]
-        yield d, m, off_port
+        off = h.gcs(source_system=254, talk_to=d.ready["offboard_local_port"])
+        yield d, m, off
     finally:
-        m.close()
-        d.close()
+        h.close()
 
 
 def test_protocol_version_answered(bare) -> None:
@@ -119,22 +106,17 @@ def test_protocol_version_answered(bare) -> None:
     assert recv(m, "PROTOCOL_VERSION", 3) is not None
 
 
-def test_px4_identity_by_default(bare, tmp_path: Path) -> None:
+def test_px4_identity_by_default(bare, harness: Harness) -> None:
     """Finding 6: HEARTBEAT autopilot MAV_AUTOPILOT_PX4 (QGC's PX4 plugin, mavros, MAVProxy name the modes);
     `mavlink.autopilot: generic` keeps the old identity."""
     _, m, _ = bare
     hb = recv(m, "HEARTBEAT", 3)
     assert hb is not None and hb.autopilot == common.MAV_AUTOPILOT_PX4 and hb.type == common.MAV_TYPE_QUADROTOR
     assert mavutil.mode_string_v10(hb) == "LOITER"  # HOLD = PX4 AUTO.LOITER
-    gport = free_udp_port()
-    d2 = start_daemon(tmp_path, free_udp_port(), gport, "mavlink.autopilot=generic", name="generic")
-    m2 = gcs(gport)
-    try:
-        hb2 = recv(m2, "HEARTBEAT", 15)
-        assert hb2 is not None and hb2.autopilot == common.MAV_AUTOPILOT_GENERIC
-    finally:
-        m2.close()
-        d2.close()
+    m2 = harness.gcs()
+    harness.daemon(procs.port_of(harness.udp_socket()), m2, "mavlink.autopilot=generic", name="generic")
+    hb2 = recv(m2, "HEARTBEAT", 15)
+    assert hb2 is not None and hb2.autopilot == common.MAV_AUTOPILOT_GENERIC
 
 
 def test_timesync_on_the_clock_of_time_boot_ms(bare) -> None:
@@ -241,16 +223,13 @@ def test_ftp_targets_none_and_responses(bare) -> None:
 def test_param_value_broadcast_and_attitude_quaternion(bare) -> None:
     """Finding 18: a PARAM_REQUEST_READ from the offboard link is answered on every link (broadcast); the
     ATTITUDE_QUATERNION stream flows; SYS_STATUS (finding 14) says the battery is not measured."""
-    _, m, off_port = bare
-    off = gcs(off_port, source_system=254)
-    try:
-        assert off.wait_heartbeat(timeout=5)
-        _drain(m)
-        off.mav.param_request_read_send(1, 1, b"ATC_K2", -1)
-        assert recv(off, "PARAM_VALUE", 3, lambda p: p.param_id == "ATC_K2") is not None
-        assert recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "ATC_K2") is not None
-    finally:
-        off.close()
+    _, m, off = bare
+    off.mav.heartbeat_send(6, 8, 0, 0, 4)  # speaks first: the daemon answers whoever talks to it
+    assert off.wait_heartbeat(timeout=5)
+    _drain(m)
+    off.mav.param_request_read_send(1, 1, b"ATC_K2", -1)
+    assert recv(off, "PARAM_VALUE", 3, lambda p: p.param_id == "ATC_K2") is not None
+    assert recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "ATC_K2") is not None
     aq = recv(m, "ATTITUDE_QUATERNION", 3)
     assert aq is not None and abs(aq.q1 ** 2 + aq.q2 ** 2 + aq.q3 ** 2 + aq.q4 ** 2 - 1.0) < 1e-5
     ss = recv(m, "SYS_STATUS", 3)
@@ -258,8 +237,8 @@ def test_param_value_broadcast_and_attitude_quaternion(bare) -> None:
 
 
 # ------------------------------------------------------------------ signing
-def _signed_gcs(port: int, key: bytes = KEY, link_id: int = 0):
-    m = gcs(port)
+def _signed_gcs(harness: Harness, key: bytes = KEY, link_id: int = 0):
+    m = harness.gcs()
     m.setup_signing(key, sign_outgoing=True, link_id=link_id)
     return m
 
@@ -272,85 +251,71 @@ def _packer(key: bytes | None, link_id: int = 0, ts: int | None = None) -> commo
     return p
 
 
-def test_signing_forged_packet_does_not_lock_out_the_gcs(tmp_path: Path) -> None:
+def test_signing_forged_packet_does_not_lock_out_the_gcs(tmp_path: Path, harness: Harness) -> None:
     """Finding 2: a forged packet (no key) with timestamp 2^48 - 1 for the GCS's stream, then genuine
     signed commands: all accepted (pymavlink's check would have recorded the forged timestamp first)."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
-    gcs_port = free_udp_port()
-    d = start_daemon(tmp_path, free_udp_port(), gcs_port, f"signing.key_file={key_file}")
-    m = _signed_gcs(gcs_port, link_id=0)
-    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        assert recv(m, "HEARTBEAT", 15) is not None, d.text()[-1500:]  # our signature checks out at the GCS
-        target = ("127.0.0.1", daemon_local_ports(d)[0])
-        forger = _packer(bytes(32), link_id=0, ts=(1 << 48) - 2)
-        raw.sendto(bytes(forger.param_set_encode(1, 1, b"ATC_K1", 9.0, 9).pack(forger)), target)
-        time.sleep(0.2)  # let it arrive first (UDP on loopback keeps order; this only orders the two sends)
-        for value in (3.0, 4.0):
-            m.mav.param_set_send(1, 1, b"ATC_K1", value, 9)
-            p = recv(m, "PARAM_VALUE", 3, lambda x, v=value: x.param_id == "ATC_K1" and x.param_value == v)
-            assert p is not None, d.text()[-1500:]
-        assert d.interrupt() == 0
-        c = final_stats(d.text())["counters"]
-        assert c.get("signature_bad_signature", 0) == 1 and c.get("param_refused", 0) == 0, c
-    finally:
-        raw.close()
-        m.close()
-        d.close()
+    m = _signed_gcs(harness, link_id=0)
+    d = harness.daemon(procs.port_of(harness.udp_socket()), m, f"signing.key_file={key_file}")
+    raw = harness.udp_socket()
+    assert recv(m, "HEARTBEAT", 15) is not None, d.text()[-1500:]  # our signature checks out at the GCS
+    target = ("127.0.0.1", d.ready["gcs_local_port"])
+    forger = _packer(bytes(32), link_id=0, ts=(1 << 48) - 2)
+    raw.sendto(bytes(forger.param_set_encode(1, 1, b"ATC_K1", 9.0, 9).pack(forger)), target)
+    time.sleep(0.2)  # let it arrive first (UDP on loopback keeps order; this only orders the two senders)
+    for value in (3.0, 4.0):
+        m.mav.param_set_send(1, 1, b"ATC_K1", value, 9)
+        p = recv(m, "PARAM_VALUE", 3, lambda x, v=value: x.param_id == "ATC_K1" and x.param_value == v)
+        assert p is not None, d.text()[-1500:]
+    assert d.stop() == 0
+    c = final_stats(d.text())["counters"]
+    assert c.get("signature_bad_signature", 0) == 1 and c.get("param_refused", 0) == 0, c
 
 
-def test_signing_replay_on_the_other_link_and_unsigned_senders(tmp_path: Path) -> None:
+def test_signing_replay_on_the_other_link_and_unsigned_senders(tmp_path: Path, harness: Harness) -> None:
     """Findings 3 and 4: a signed command captured on the GCS link and replayed on the offboard link is
     refused (one stream table); each link signs with its own link id; an unsigned sender gets nothing (no
     PARAM_VALUE flood, no telemetry); the tlog holds no signatures."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
-    gcs_port, off_port = free_udp_port(), free_udp_port()
     tlog = tmp_path / "signed.tlog"
-    d = start_daemon(tmp_path, free_udp_port(), gcs_port, f"signing.key_file={key_file}",
-                     f"links.offboard=udpout:127.0.0.1:{off_port}", extra=["--tlog", str(tlog)])
-    m = _signed_gcs(gcs_port, link_id=0)
-    off = gcs(off_port, source_system=254)  # unsigned listener on the offboard link's port
-    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    stranger.bind(("127.0.0.1", 0))
+    m = _signed_gcs(harness, link_id=0)
+    off = harness.gcs(source_system=254)  # an unsigned listener where the offboard link sends
+    d = harness.daemon(procs.port_of(harness.udp_socket()), m, f"signing.key_file={key_file}",
+                       f"links.offboard=udpout:127.0.0.1:{gcs_port(off)}", extra=["--tlog", str(tlog)])
+    stranger = harness.udp_socket()
     stranger.settimeout(0.2)
-    try:
-        hb = recv(m, "HEARTBEAT", 15)
-        assert hb is not None, d.text()[-1500:]
-        hb_off = recv(off, "HEARTBEAT", 5)
-        assert hb_off is not None
-        gcs_local, off_local = daemon_local_ports(d)
-        assert hb.get_msgbuf()[-13] != hb_off.get_msgbuf()[-13]  # a link id per link
-        genuine = _packer(KEY, link_id=0)
-        captured = bytes(genuine.param_set_encode(1, 1, b"ATC_K1", 4.0, 9).pack(genuine))
-        m.write(captured)
-        assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 4.0)
-        m.mav.param_set_send(1, 1, b"ATC_K1", 5.0, 9)
-        assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 5.0)
-        stranger.sendto(captured, ("127.0.0.1", off_local))  # the replay, on the other link
-        plain = _packer(None)
-        for _ in range(3):
-            stranger.sendto(bytes(plain.heartbeat_encode(6, 8, 0, 0, 4).pack(plain)), ("127.0.0.1", gcs_local))
-            stranger.sendto(bytes(plain.param_request_list_encode(1, 1).pack(plain)), ("127.0.0.1", gcs_local))
-        got = []
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            with contextlib.suppress(TimeoutError):
-                got.append(stranger.recvfrom(65535)[0])
-        assert got == []  # not a peer: no PARAM_VALUE, no heartbeat, nothing
-        _drain(m)
-        m.mav.param_request_read_send(1, 1, b"ATC_K1", -1)
-        p = recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1")
-        assert p is not None and p.param_value == 5.0  # the replay changed nothing
-        assert d.interrupt() == 0
-        c = final_stats(d.text())["counters"]
-        assert c.get("signature_replayed", 0) == 1 and c.get("unsigned_refused", 0) >= 3, c
-    finally:
-        stranger.close()
-        off.close()
-        m.close()
-        d.close()
+    hb = recv(m, "HEARTBEAT", 15)
+    assert hb is not None, d.text()[-1500:]
+    hb_off = recv(off, "HEARTBEAT", 5)
+    assert hb_off is not None
+    gcs_local, off_local = d.ready["gcs_local_port"], d.ready["offboard_local_port"]
+    assert hb.get_msgbuf()[-13] != hb_off.get_msgbuf()[-13]  # a link id per link
+    genuine = _packer(KEY, link_id=0)
+    captured = bytes(genuine.param_set_encode(1, 1, b"ATC_K1", 4.0, 9).pack(genuine))
+    m.write(captured)
+    assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 4.0)
+    m.mav.param_set_send(1, 1, b"ATC_K1", 5.0, 9)
+    assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 5.0)
+    stranger.sendto(captured, ("127.0.0.1", off_local))  # the replay, on the other link
+    plain = _packer(None)
+    for _ in range(3):
+        stranger.sendto(bytes(plain.heartbeat_encode(6, 8, 0, 0, 4).pack(plain)), ("127.0.0.1", gcs_local))
+        stranger.sendto(bytes(plain.param_request_list_encode(1, 1).pack(plain)), ("127.0.0.1", gcs_local))
+    got = []
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        with contextlib.suppress(TimeoutError, BlockingIOError):
+            got.append(stranger.recvfrom(65535)[0])
+    assert got == []  # not a peer: no PARAM_VALUE, no heartbeat, nothing
+    _drain(m)
+    m.mav.param_request_read_send(1, 1, b"ATC_K1", -1)
+    p = recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1")
+    assert p is not None and p.param_value == 5.0  # the replay changed nothing
+    assert d.stop() == 0
+    c = final_stats(d.text())["counters"]
+    assert c.get("signature_replayed", 0) == 1 and c.get("unsigned_refused", 0) >= 3, c
     data = tlog.read_bytes()
     frames, i = 0, 0
     while i + 8 < len(data):
@@ -365,50 +330,38 @@ def test_signing_replay_on_the_other_link_and_unsigned_senders(tmp_path: Path) -
 
 
 @pytest.mark.slow
-def test_signed_gcs_connecting_70_s_after_start_sees_the_vehicle(tmp_path: Path) -> None:
+def test_signed_gcs_connecting_70_s_after_start_sees_the_vehicle(tmp_path: Path, harness: Harness) -> None:
     """Finding 1 with a real wait: after 70 s of uptime (≈ 190 signed packets a second) a GCS that sets up
     signing now accepts our packets (the old +1-per-packet timestamp was ~70 s behind: "too old")."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
-    gcs_port = free_udp_port()
     t0 = time.monotonic()
-    d = start_daemon(tmp_path, free_udp_port(), gcs_port, f"signing.key_file={key_file}")
-    try:
-        assert d.wait_for("ready {", 15), d.text()[-1500:]
-        while time.monotonic() - t0 < 70.0:  # the uptime is the point of this test
-            assert d.alive(), d.text()[-1500:]
-            time.sleep(0.5)
-        m = _signed_gcs(gcs_port, link_id=0)
-        try:
-            hb = recv(m, "HEARTBEAT", 5)
-            assert hb is not None, "signed heartbeats refused by a GCS that connected late"
-            assert m.mav.signing.goodsig_count >= 1
-            m.mav.param_set_send(1, 1, b"ATC_K1", 2.5, 9)
-            assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 2.5)
-        finally:
-            m.close()
-    finally:
-        d.close()
+    m = harness.gcs()  # listens where the daemon sends, without a key for now (a GCS not yet set up)
+    d = harness.daemon(procs.port_of(harness.udp_socket()), m, f"signing.key_file={key_file}")
+    while time.monotonic() - t0 < 70.0:  # the uptime is the point of this test
+        assert d.alive(), d.text()[-1500:]
+        _read_for(m, 0.5)
+    m.setup_signing(KEY, sign_outgoing=True, link_id=0)  # the ground station connects now
+    _drain(m)
+    hb = recv(m, "HEARTBEAT", 5)
+    assert hb is not None, "signed heartbeats refused by a GCS that connected late"
+    assert m.mav.signing.goodsig_count >= 1
+    m.mav.param_set_send(1, 1, b"ATC_K1", 2.5, 9)
+    assert recv(m, "PARAM_VALUE", 3, lambda x: x.param_id == "ATC_K1" and x.param_value == 2.5)
 
 
 # ------------------------------------------------------------------ with the vehicle flying
 @pytest.fixture()
-def flying(tmp_path: Path):
-    sim_port, gcs_port = free_udp_port(), free_udp_port()
+def flying(tmp_path: Path, harness: Harness):
     state = tmp_path / "state.csv"
-    sitl = start_sitl(tmp_path, sim_port, "sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
-    d = start_daemon(tmp_path, sim_port, gcs_port, "mode=HOLD", f"record.state_file={state}")
-    m = gcs(gcs_port)
-    try:
-        assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 3) is not None, d.text()[-1500:]
-        m.mav.command_long_send(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = _ack(m, ARM)
-        assert ack is not None and ack.result == 0
-        yield d, m, state
-    finally:
-        m.close()
-        d.close()
-        sitl.close()
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    m = harness.gcs()
+    d = harness.daemon(sitl, m, "mode=HOLD", f"record.state_file={state}")
+    assert recv(m, "HEARTBEAT", 15, lambda h: h.system_status == 3) is not None, d.text()[-1500:]
+    m.mav.command_long_send(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    ack = _ack(m, ARM)
+    assert ack is not None and ack.result == 0
+    return d, m, state
 
 
 def _stream(m, q, seconds: float, rates=(0.0, 0.0, 0.0), thrust: float = 0.5, type_mask: int = 0,
@@ -442,7 +395,7 @@ def test_px4_modes_not_ours_refused_and_repeated_mode_changes_nothing(flying) ->
     m.mav.set_mode_send(1, 1, 3)  # ArduCopter AUTO as a SET_MODE custom_mode: TRAJECTORY already
     m.mav.set_mode_send(1, 1, 5)  # ArduCopter LOITER: HOLD
     assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == HOLD) is not None
-    assert d.interrupt() == 0
+    assert d.stop() == 0
     assert mt == 1, d.text()[-2000:]
     cols = read_state(state)
     t, ref = cols["t"], cols["ref_roll"]

@@ -1,37 +1,43 @@
-"""Fly an attitude step through attctl with MAVSDK-Python (the gRPC wrapper, `pip install "mavsdk<4"`).
+"""Fly an attitude step through attctl with MAVSDK-Python 4.x (the native binding, `pip install mavsdk`).
 
 Start `attctl sitl` and `attctl run` first; the daemon sends to offboard apps on udp 14540.
-Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540] [GRPC_PORT | HOST:GRPC_PORT]
-(the gRPC port for the mavsdk_server this script starts, default 50051; or HOST:PORT of one already running)
+Usage: python examples/mavsdk_offboard.py [udpin://127.0.0.1:14540 | udpout://HOST:PORT]
 """
 
 import asyncio
 import sys
 
-from mavsdk import System
-from mavsdk.offboard import Attitude
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 
 async def main(address: str) -> None:
-    host, _, port = (sys.argv[2] if len(sys.argv) > 2 else "50051").rpartition(":")  # mavsdk_server's gRPC port
-    drone = System(mavsdk_server_address=host or None, port=int(port))
-    await drone.connect(system_address=address)
-    async for state in drone.core.connection_state():
-        if state.is_connected:
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as mavsdk:
+        await mavsdk.add_any_connection(address)
+        drone = await mavsdk.first_autopilot(timeout_s=20.0)  # the vehicle's heartbeat (MAV_AUTOPILOT_PX4)
+        if drone is None:
+            raise SystemExit(f"no vehicle on {address}")
+        action, offboard = ActionAsync(drone), OffboardAsync(drone)
+        param, telemetry = ParamAsync(drone), TelemetryAsync(drone)
+        print("ATC_LAW =", await param.get_param_float("ATC_LAW"))  # 2 = NFTBSC
+        await param.set_param_float("ATC_K1", 2.5)                 # live tuning
+        async for health in telemetry.subscribe_health():           # SYS_STATUS pre-arm bit: vehicle state
+            if health.is_armable:                                    # is flowing, arming will be accepted
+                break
+        await action.arm()
+        await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))  # roll 10°, thrust 0.5
+        await offboard.start()                                       # → OFFBOARD
+        for _ in range(40):                                          # keep the stream alive (> 2 Hz)
+            await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+            await asyncio.sleep(0.05)
+        async for euler in telemetry.subscribe_attitude_euler():
+            print(f"roll {euler.roll_deg:.2f} deg")
             break
-    print("ATC_LAW =", await drone.param.get_param_float("ATC_LAW"))  # 2 = NFTBSC
-    await drone.param.set_param_float("ATC_K1", 2.5)                # live tuning
-    await drone.action.arm()
-    await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))  # roll 10°, thrust 0.5
-    await drone.offboard.start()                                       # → OFFBOARD
-    for _ in range(40):                                                # keep the stream alive (> 2 Hz)
-        await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
-        await asyncio.sleep(0.05)
-    async for euler in drone.telemetry.attitude_euler():
-        print(f"roll {euler.roll_deg:.2f} deg")
-        break
-    await drone.offboard.stop()                                        # → HOLD (level)
-    await drone.action.disarm()
+        await offboard.stop()                                        # → HOLD (level)
+        await action.disarm()
 
 
 if __name__ == "__main__":

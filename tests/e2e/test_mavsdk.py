@@ -1,73 +1,78 @@
-"""MAVSDK-Python (gRPC wrapper + its bundled mavsdk_server) driving the daemon as its docs say:
-connect, telemetry, parameters, arm, offboard attitude start/stop, disarm."""
+"""MAVSDK-Python 4.x (the native binding, `pip install mavsdk`) driving the daemon as its docs say:
+connect, telemetry (incl. attitude_quaternion, which needs ATTITUDE_QUATERNION), parameters, arm,
+offboard attitude start/stop, disarm, and a request for a mode that is not ours (PX4 POSCTL).
+
+MAVSDK-Python 4.x has no MAVLink 2 signing API (neither Configuration nor any plugin sets a key), so
+there is no signed MAVSDK session here; signing is tested with pymavlink (tests/integration/test_conformance.py).
+"""
 
 from __future__ import annotations
 
 import asyncio
-import re
-import warnings
 from pathlib import Path
 
 import pytest
 from testkit import Harness
 
-from attctl import procs
-
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", FutureWarning)
-    mavsdk = pytest.importorskip("mavsdk")
-    from mavsdk import System
-    from mavsdk.offboard import Attitude
-
-MAVSDK_SERVER = Path(mavsdk.__file__).parent / "bin" / "mavsdk_server"
-GRPC_PORT = re.compile(r"Server set to listen on [\d.]+:(\d+)")
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.manual_control import ManualControlAsync, ManualControlError  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 
-def _mavsdk_server(harness: Harness, d: procs.Child) -> int:
-    """The bundled mavsdk_server talking to the daemon's offboard port (udpout: it speaks first and the daemon
-    answers whoever talks to it), its gRPC server on an OS-chosen port: the port it reports."""
-    srv = harness.group.start("mavsdk_server", [str(MAVSDK_SERVER), "-p", "0",
-                                                f"udpout://127.0.0.1:{d.ready['offboard_local_port']}"])
-    m = srv.wait_for(GRPC_PORT, 60)
-    assert m is not None, srv.text()[-2000:]
-    return int(m.group(1))
+async def _first(gen):
+    async for x in gen:
+        return x
 
 
-async def _session(grpc_port: int) -> dict:
+async def _until(gen, cond):
+    async for x in gen:
+        if cond(x):
+            return x
+
+
+async def _session(port: int) -> dict:
+    """MAVSDK on udpout to the daemon's offboard port: it speaks first, the daemon answers whoever talks to it."""
     out: dict = {}
-    drone = System(mavsdk_server_address="127.0.0.1", port=grpc_port)
-    await drone.connect()
-    async for st in drone.core.connection_state():
-        if st.is_connected:
-            break
-    out["k1"] = await drone.param.get_param_float("ATC_K1")
-    await drone.param.set_param_float("ATC_K1", 2.5)
-    out["k1_after"] = await drone.param.get_param_float("ATC_K1")
-    await drone.action.arm()
-    async for armed in drone.telemetry.armed():
-        if armed:
-            break
-    await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
-    await drone.offboard.start()
-    for _ in range(60):
-        await drone.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
-        await asyncio.sleep(0.05)
-    async for fm in drone.telemetry.flight_mode():
-        out["mode_offboard"] = str(fm)
-        break
-    async for e in drone.telemetry.attitude_euler():
-        out["roll_deg"] = e.roll_deg
-        break
-    await drone.offboard.stop()
-    await asyncio.sleep(1.5)
-    async for fm in drone.telemetry.flight_mode():
-        out["mode_after"] = str(fm)
-        break
-    await drone.action.disarm()
-    async for armed in drone.telemetry.armed():
-        if not armed:
-            break
-    out["disarmed"] = True
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+        drone = await sdk.first_autopilot(timeout_s=30.0)
+        assert drone is not None, "MAVSDK found no autopilot"
+        out["autopilot"] = int(await drone.autopilot_type())
+        action, offboard = ActionAsync(drone), OffboardAsync(drone)
+        param, tel = ParamAsync(drone), TelemetryAsync(drone)
+        out["k1"] = await param.get_param_float("ATC_K1")
+        await param.set_param_float("ATC_K1", 2.5)
+        out["k1_after"] = await param.get_param_float("ATC_K1")
+        q = await asyncio.wait_for(_first(tel.subscribe_attitude_quaternion()), 10)
+        out["quat_norm"] = q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z
+        out["mode_start"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        # SYS_STATUS's pre-arm bit: healthy once the vehicle state flows (arming would be accepted)
+        await asyncio.wait_for(_until(tel.subscribe_health(), lambda h: h.is_armable), 15)
+        await action.arm()
+        await asyncio.wait_for(_until(tel.subscribe_armed(), bool), 10)
+        try:  # PX4 POSCTL (3, 0) is not ours: refused (it used to start the trajectory)
+            await ManualControlAsync(drone).start_position_control()
+            out["posctl"] = "accepted"
+        except ManualControlError as exc:
+            out["posctl"] = str(exc)
+        out["mode_after_posctl"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+        await offboard.start()
+        for _ in range(60):
+            await offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+            await asyncio.sleep(0.05)
+        out["mode_offboard"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
+        out["roll_deg"] = (await asyncio.wait_for(_first(tel.subscribe_attitude_euler()), 10)).roll_deg
+        await offboard.stop()
+        out["mode_after"] = await asyncio.wait_for(_until(tel.subscribe_flight_mode(),
+                                                          lambda m: m != FlightMode.OFFBOARD), 10)
+        await action.disarm()
+        await asyncio.wait_for(_until(tel.subscribe_armed(), lambda a: not a), 10)
+        out["disarmed"] = True
     return out
 
 
@@ -75,22 +80,25 @@ def test_mavsdk_offboard_attitude(tmp_path: Path, harness: Harness) -> None:
     sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
     d = harness.daemon(sitl, None)
     try:
-        out = asyncio.run(asyncio.wait_for(_session(_mavsdk_server(harness, d)), 90))
+        out = asyncio.run(asyncio.wait_for(_session(d.ready["offboard_local_port"]), 90))
     finally:
         d.close()
         sitl.close()
+    assert out["autopilot"] == Autopilot.PX4, out  # MAV_AUTOPILOT_PX4: MAVSDK treats us as PX4
+    assert out["posctl"] != "accepted" and out["mode_after_posctl"] == FlightMode.HOLD, out
     assert out["k1"] == 2.0 and out["k1_after"] == 2.5
-    assert out["mode_offboard"] == "OFFBOARD"
+    assert abs(out["quat_norm"] - 1.0) < 1e-3, out  # ATTITUDE_QUATERNION reaches attitude_quaternion()
+    assert out["mode_start"] == FlightMode.HOLD, out
+    assert out["mode_offboard"] == FlightMode.OFFBOARD, out
     assert abs(out["roll_deg"] - 10.0) < 1.0, out
-    assert out["mode_after"] == "HOLD"
+    assert out["mode_after"] == FlightMode.HOLD, out
     assert out["disarmed"]
     log = d.text()
     assert "Mode OFFBOARD (command)" in log and "Mode HOLD (command)" in log
 
 
 def test_readme_mavsdk_example_runs(tmp_path: Path, harness: Harness) -> None:
-    """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon (here through a
-    mavsdk_server started by the test, so that its gRPC port is one it bound and reported)."""
+    """examples/mavsdk_offboard.py, the script the README shows, flies against the daemon."""
     import subprocess
 
     from testkit import PY, ROOT
@@ -98,9 +106,8 @@ def test_readme_mavsdk_example_runs(tmp_path: Path, harness: Harness) -> None:
     sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
     d = harness.daemon(sitl, None)
     try:
-        grpc = _mavsdk_server(harness, d)
         out = subprocess.run([PY, str(ROOT / "examples" / "mavsdk_offboard.py"),
-                              f"udpout://127.0.0.1:{d.ready['offboard_local_port']}", f"127.0.0.1:{grpc}"],
+                              f"udpout://127.0.0.1:{d.ready['offboard_local_port']}"],
                              capture_output=True, text=True, timeout=120, cwd=ROOT)
     finally:
         d.close()

@@ -105,6 +105,24 @@ def cmd_run(argv: Sequence[str]) -> int:
 
     args = _run_parser().parse_args(argv)
     setup_logging(args.log_level, args.log_format)
+    stops: list[int] = []
+    daemon: Daemon | None = None
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stops.append(signum)
+        if len(stops) == 1:
+            if daemon is not None:
+                daemon.stop()
+            return
+        # a second Ctrl-C / SIGTERM: rotors to zero (best effort) and out at once
+        try:
+            if daemon is not None and daemon.sim.link is not None:
+                daemon.sim.send_controls(daemon.clock(), 0, (0.0, 0.0, 0.0, 0.0), False)
+        finally:
+            os._exit(130)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     if not (0 <= args.instance <= 254):
         raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
     sets = instance_sets(args.instance) + list(args.set)
@@ -130,22 +148,9 @@ def cmd_run(argv: Sequence[str]) -> int:
         print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True), end="")
         print("attctl run: configuration OK", file=sys.stderr)
         return 0
-    stops = []
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stops.append(signum)
-        if len(stops) == 1:
-            daemon.stop()
-            return
-        # a second Ctrl-C / SIGTERM: rotors to zero (best effort) and out at once
-        try:
-            if daemon.sim.link is not None:
-                daemon.sim.send_controls(daemon.clock(), 0, (0.0, 0.0, 0.0, 0.0), False)
-        finally:
-            os._exit(130)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    if stops:  # stopped while starting: nothing is open yet
+        print("attctl run: stopped during start-up", file=sys.stderr)
+        return 0
     try:
         daemon.open()
     except mio.LinkError as exc:

@@ -212,8 +212,15 @@ class Flight:
             self.apply(self.commander.set_failsafe(None), now)
 
     def stop_rotors(self, now: float, repeats: int = 1) -> None:
-        """Disarm and command zero rotor speed to the vehicle (shutdown, fatal errors)."""
+        """Disarm and command zero rotor speed to the vehicle (shutdown, fatal errors). In lockstep the zero
+        command answers both the newest state we have and the one after it (we may have answered the newest
+        already, and the vehicle then waits for an answer to the next): the vehicle ignores the other."""
         self.commander.armed = False
-        if self.sim.link is not None:
-            for _ in range(repeats):
-                self.sim.send_controls(now, self._t_us(), (0.0, 0.0, 0.0, 0.0), False)
+        if self.sim.link is None:
+            return
+        stamps = [self._t_us()]
+        if self.lockstep and self.state is not None:
+            stamps.append(self.state.t_us + self.period_us)
+        for _ in range(repeats):
+            for tus in stamps:
+                self.sim.send_controls(now, tus, (0.0, 0.0, 0.0, 0.0), False)

@@ -55,8 +55,9 @@ from attctl.sim_link import SimLink
 
 SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info",
                   7: "debug"}
-#: Test-only fault injection (the safe-stop tests): "tick:N" raises in the N-th tick,
-#: "handler:MSGTYPE" in the handler of that GCS message type.
+#: Test-only fault injection (the safe-stop tests), comma-separated: "tick:N" raises in the N-th tick,
+#: "handler:MSGTYPE" in the handler of that GCS message type; "startup-delay:S" / "shutdown-delay:S" make
+#: open() (after binding) / shutdown() (after the rotors are zeroed) take S seconds longer.
 FAULT_ENV = "ATTCTL_TEST_FAULT"
 
 
@@ -171,6 +172,7 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.open()
             self.reporter.recorder = self.recorder
+        self._test_delay("startup-delay")
         self.telemetry = self.reporter.telemetry = self._open_telemetry()
 
     def _open_telemetry(self):  # noqa: ANN202 — an attctl.telemetry.Telemetry, or None
@@ -201,6 +203,7 @@ class Daemon:
         """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
         self.flight.stop_rotors(self.clock(), repeats=3)
         self.notifier.stopping()
+        self._test_delay("shutdown-delay")
         now = self.clock()
         rep = self.reporter
         steps: list[tuple[str, Callable[[], object]]] = [
@@ -329,14 +332,27 @@ class Daemon:
 
     # ------------------------------------------------------------------ test-only fault hook
     def _install_fault_hook(self, spec: str) -> None:
-        kind, _, arg = spec.partition(":")
-        if kind == "tick" and arg.isdigit():
-            self.flight.fault_at_tick = int(arg)
-        elif kind == "handler" and arg in self.receiver.table:
-            def faulty(now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
-                raise InjectedFault(f"test fault injected in the {arg} handler")
+        self._delays: dict[str, float] = {}
+        for item in filter(None, spec.split(",")):
+            kind, _, arg = item.partition(":")
+            if kind == "tick" and arg.isdigit():
+                self.flight.fault_at_tick = int(arg)
+            elif kind == "handler" and arg in self.receiver.table:
+                self.receiver.table[arg] = (_faulty_handler(arg), self.receiver.table[arg][1])
+            elif kind in ("startup-delay", "shutdown-delay"):
+                self._delays[kind] = float(arg)
 
-            self.receiver.table[arg] = (faulty, self.receiver.table[arg][1])
+    def _test_delay(self, kind: str) -> None:
+        if kind in self._delays:
+            log(f"test hook: {kind} {self._delays[kind]:g} s")
+            time.sleep(self._delays[kind])
+
+
+def _faulty_handler(msg_type: str) -> Callable[[float, Peer, mio.MAVLinkMessage], None]:
+    def faulty(now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
+        raise InjectedFault(f"test fault injected in the {msg_type} handler")
+
+    return faulty
 
 
 __all__ = ["Daemon", "InjectedFault"]

@@ -30,6 +30,7 @@ from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_par
 
 MAV = mio.MAV
 STREAM_PARAM = {sp.name: sp.param for sp in STREAMS}
+_PARAM_STREAM = {sp.param: sp.name for sp in STREAMS}
 
 
 def param_name(raw: bytes | str) -> str:
@@ -46,6 +47,7 @@ class ParamService:
                  log: Callable[[str], None], control_time: Callable[[], float],
                  store: ParamStore | None = None) -> None:
         self.defaults = live
+        self._param_streams = dict(live.streams)  # the stream rates as parameters set them
         self.live = live
         self.store = store
         self.links = links
@@ -85,6 +87,9 @@ class ParamService:
         name = param_name(param_id)
         try:
             self.live = set_param(self.live, name, float(value))
+            stream = _PARAM_STREAM.get(name)
+            if stream is not None:  # a rate set as a parameter is kept as one (and persisted)
+                self._param_streams = {**self._param_streams, stream: self.live.streams[stream]}
         except ParamError as exc:
             self.counters["param_refused"] += 1
             key = f"param:{name}" if name in PARAM_INDEX else "param:unknown"  # a flood says it once per 0.2 s
@@ -100,10 +105,13 @@ class ParamService:
     # -- storage ---------------------------------------------------------------------------------------
 
     def changed(self) -> dict[str, float]:
-        """{name: value} of the parameters that differ from the defaults."""
+        """{name: value} of the parameters that differ from the defaults. A stream rate changed by
+        MAV_CMD_SET_MESSAGE_INTERVAL counts with the value parameters gave it (as in PX4, a command's
+        rate does not outlive the daemon)."""
+        view = replace(self.live, streams=self._param_streams)
         out = {}
         for p in PARAMS:
-            v = get_param(self.live, p.name)
+            v = get_param(view, p.name)
             if v != get_param(self.defaults, p.name):
                 out[p.name] = v
         return out
@@ -128,6 +136,7 @@ class ParamService:
             return 0
         values = self.store.load()
         self.live = self._with_stored(values, str(self.store.path))
+        self._param_streams = dict(self.live.streams)
         return len(values)
 
     def _announce(self, now: float, before: LiveSettings) -> None:
@@ -140,6 +149,7 @@ class ParamService:
         before = self.live
         if action in (2.0, 4.0):
             self.live = replace(self.defaults, version=self.live.version + 1)
+            self._param_streams = dict(self.live.streams)
             self._announce(now, before)
             self.persist()
             self.events.emit(now, "Parameters reset to defaults")
@@ -154,6 +164,7 @@ class ParamService:
             return Result.ACCEPTED
         try:
             self.live = self._with_stored(self.store.load(), str(self.store.path))
+            self._param_streams = dict(self.live.streams)
         except ParamStoreError as exc:
             self.events.emit(now, f"Parameter reload failed: {exc}"[:50], Severity.ERROR)
             self.log(str(exc))

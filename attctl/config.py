@@ -2,9 +2,12 @@
 
 Every field's default is the embedded default (what runs when no file is
 given); `configs/default.yaml` spells the same values out (a test keeps them
-equal). Loading is strict: unknown keys, wrong types, non-finite numbers,
-out-of-range values and bad exponents raise `ConfigError` naming the dotted
-key. `--set dotted.key=value` overrides are parsed as YAML scalars.
+equal). The YAML files of configs/ ship as package data (attctl/configs is a
+symlink to configs/): `packaged_config(name)` finds them through
+importlib.resources in a source checkout, a wheel and the Docker image alike.
+Loading is strict: unknown keys, wrong types, non-finite numbers, out-of-range
+values and bad exponents raise `ConfigError` naming the dotted key.
+`--set dotted.key=value` overrides are parsed as YAML scalars.
 
 The generic machinery (`build`, `load_config`, `field_`) is reused by
 `sitl/config.py` for the plant's own configuration.
@@ -14,13 +17,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import types
 import typing
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import yaml
 
@@ -28,6 +33,9 @@ from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
 from attctl.core.reference import FilterParams
 from attctl.core.registry import LAW_NAMES
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 T = TypeVar("T")
 
@@ -252,9 +260,21 @@ def yaml_load(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # noqa: S506 — a SafeLoader subclass
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
+def packaged_configs() -> Traversable:
+    """The directory of the configuration files shipped with attctl (package data `attctl/configs/`, the
+    repository's configs/): a `pathlib.Path` for an installed or checked-out package."""
+    return files("attctl") / "configs"
+
+
+def packaged_config(name: str) -> Traversable:
+    """One shipped configuration file, e.g. `packaged_config("montecarlo.yaml")` (see `packaged_configs`);
+    `load_config` and `read_yaml` take it as they take a path."""
+    return packaged_configs() / name
+
+
+def read_yaml(path: str | Path | Traversable) -> dict[str, Any]:
     """Read a YAML mapping, raising ConfigError for unreadable or malformed files."""
-    p = Path(path)
+    p = Path(path) if isinstance(path, str | os.PathLike) else path
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
@@ -272,7 +292,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def load_config(cls: type[T], path: str | Path | None = None, sets: Iterable[str] = ()) -> T:
+def load_config(cls: type[T], path: str | Path | Traversable | None = None, sets: Iterable[str] = ()) -> T:
     """Load `cls` from an optional YAML file plus `--set` overrides."""
     data = read_yaml(path) if path else {}
     data = merge(data, parse_set(sets))

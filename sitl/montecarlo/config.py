@@ -19,18 +19,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from attctl.config import AirframeConfig, field_
+from attctl.config import AirframeConfig, field_, packaged_config
 from attctl.core.laws import PAPER_LAWS, LawParams, parse_exponent
 from attctl.core.model import GRAVITY
 from attctl.core.registry import LAW_NAMES
 
 #: The embedded defaults spelled out as YAML (`attctl montecarlo -c`; tests keep it equal to
-#: MonteCarloConfig()).
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "montecarlo.yaml"
+#: MonteCarloConfig()): configs/montecarlo.yaml, shipped as package data (attctl.config.packaged_config).
+DEFAULT_CONFIG = packaged_config("montecarlo.yaml")
 DIST_KINDS = ("const", "uniform", "normal", "choice")
 
 

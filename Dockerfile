@@ -1,6 +1,6 @@
-# attctl: the controller daemon, the SITL plant and the demo in one small image.
+# attctl: the controller daemon, the SITL plant and the demo in one small image (README, "Docker").
 #
-#   docker build -t attctl .
+#   docker build -t attctl .                          # podman/buildah: add --format docker (HEALTHCHECK)
 #   docker run --rm -v "$PWD/demo-out:/home/attctl/demo-out" attctl               # the demo (CMD)
 #   docker run --rm attctl demo --duration 5 --law all
 #   docker run -d --name attctl-sitl --network host attctl sitl                # plant on udp 127.0.0.1:4560
@@ -8,19 +8,34 @@
 #
 # Every attctl socket is on loopback, so the daemon and the SITL must share a network namespace:
 # --network host (both) or --network container:attctl-sitl (the daemon joins the SITL's).
-# Keep the install in step with `make demo` (pip install -e '.[test,plot]' in .venv).
+# The dependencies are the lock requirements/image.txt (`make lock`: the runtime dependencies with the
+# plot and mcap extras, every file checked against its hash); attctl itself is built from the source
+# tree with the locked build backend, fetching nothing more.
 
-# ---- build: a virtual environment with attctl and the plot extra, from the source tree
+# ---- build: a virtual environment with the locked dependencies and attctl
 FROM python:3.11-slim AS build
 ENV PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_ROOT_USER_ACTION=ignore
 RUN python -m venv /opt/attctl
+COPY requirements/image.txt /tmp/image.txt
+RUN /opt/attctl/bin/pip install --no-cache-dir --require-hashes --only-binary=:all: -r /tmp/image.txt
 WORKDIR /src
 COPY pyproject.toml README.md ./
+COPY configs ./configs
 COPY attctl ./attctl
 COPY sitl ./sitl
-RUN /opt/attctl/bin/pip install --no-cache-dir '.[plot]' \
-    && /opt/attctl/bin/attctl --help > /dev/null
+# attctl alone (its dependencies are all locked above); a smoke test; then what only the build needs
+# leaves the environment: pip and setuptools, and the test suites that numpy and others ship.
+# /opt/attctl/configs: the shipped configs (package data, attctl.config.packaged_configs()).
+RUN /opt/attctl/bin/pip install --no-cache-dir --no-deps --no-build-isolation . \
+    && /opt/attctl/bin/pip check \
+    && /opt/attctl/bin/attctl --help > /dev/null \
+    && /opt/attctl/bin/pip uninstall --yes --quiet setuptools pip \
+    && find /opt/attctl/lib -depth -type d -name tests -path '*/site-packages/*' -exec rm -rf {} + \
+    && ln -s "$(/opt/attctl/bin/python -c 'from attctl.config import packaged_configs; print(packaged_configs())')" \
+        /opt/attctl/configs \
+    && /opt/attctl/bin/python -c 'from sitl.montecarlo.config import DEFAULT_CONFIG as c; assert c.is_file(), c'
 
 # ---- runtime: the virtual environment only, a non-root user
 FROM python:3.11-slim AS runtime
@@ -34,7 +49,6 @@ ENV PATH=/opt/attctl/bin:$PATH \
     MPLCONFIGDIR=/tmp/matplotlib
 RUN groupadd --gid 10001 attctl && useradd --create-home --uid 10001 --gid 10001 --shell /usr/sbin/nologin attctl
 COPY --from=build /opt/attctl /opt/attctl
-COPY configs /opt/attctl/configs
 USER 10001:10001
 WORKDIR /home/attctl
 # ground stations (the daemon sends to 14550), offboard apps (14540), the daemon's own GCS and

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup lint paper clean
+.PHONY: demo test setup lint paper clean lock docker-check
 
 $(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,23 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# The Docker image's lock, requirements/image.txt: pyproject.toml's runtime dependencies with the
+# plot and mcap extras, plus requirements/image.in (the build backend), resolved with uv for the
+# image's Python 3.11 on Linux, every file's hash included. Pins that still fit are kept;
+# `make lock UPGRADE=1` moves every pin to the newest release. The development install keeps the
+# ranges of pyproject.toml.
+LOCK_FLAGS := --extra plot --extra mcap --python-version 3.11 --python-platform x86_64-manylinux_2_36 \
+	--generate-hashes --custom-compile-command 'make lock'
+lock: $(STAMP)
+	$(BIN)/python -m pip install --quiet 'uv>=0.5'
+	$(BIN)/uv pip compile --quiet pyproject.toml requirements/image.in $(LOCK_FLAGS) \
+		$(if $(UPGRADE),--upgrade) -o requirements/image.txt
+
+# Build the image from the committed HEAD and smoke-test it (root, podman from Debian's packages;
+# a few minutes). Says why not where it cannot run. Not part of `make test`.
+docker-check:
+	bash .ci/docker-check
 
 clean:
 	rm -rf $(VENV) paper-out demo-out .pytest_cache .ruff_cache

@@ -8,6 +8,7 @@ every wait is bounded and every process started here is killed in `finally`.
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import math
 import os
@@ -343,6 +344,24 @@ def _hadolint() -> str | None:
     return str(local) if local.exists() else shutil.which("hadolint")
 
 
+def _dockerignored(path: str, patterns: list[str]) -> bool:
+    """Whether .dockerignore keeps `path` out of the build context: the last pattern matching the path or
+    one of its parent directories decides, `!` re-includes, `**/` matches at any depth (Docker's rules,
+    for the patterns used here)."""
+    parts = Path(path).parts
+    prefixes = ["/".join(parts[:i]) for i in range(1, len(parts) + 1)]
+    excluded = False
+    for pat in patterns:
+        neg = pat.startswith("!")
+        pat = pat.lstrip("!").rstrip("/")
+        deep = pat.startswith("**/")
+        pat = pat.removeprefix("**/")
+        hit = any(fnmatch.fnmatchcase(p.rsplit("/", 1)[-1] if deep else p, pat) for p in prefixes)
+        if hit:
+            excluded = not neg
+    return excluded
+
+
 def test_dockerfile_passes_hadolint_and_keeps_to_the_contract(tmp_path: Path) -> None:
     text = (REPO / "Dockerfile").read_text()
     lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
@@ -351,16 +370,35 @@ def test_dockerfile_passes_hadolint_and_keeps_to_the_contract(tmp_path: Path) ->
     assert any(ln.startswith("HEALTHCHECK") for ln in lines)
     users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
     assert users and users[-1].split(":")[0] not in ("0", "root")
-    assert "'.[plot]'" in text
-    # the extras the image installs are among those `make demo` installs (kept in step)
+    # the dependencies come from the lock, hash-checked; attctl itself adds none (--no-deps)
+    assert "COPY requirements/image.txt /tmp/image.txt" in lines
+    assert "--require-hashes --only-binary=:all: -r /tmp/image.txt" in text
+    assert "--no-deps --no-build-isolation ." in text
+    # the extras the image's lock holds are among those `make demo` installs (kept in step)
     assert "[test,plot]" in (REPO / "Makefile").read_text()
-    ignored = {ln.strip().rstrip("/") for ln in (REPO / ".dockerignore").read_text().splitlines()
-               if ln.strip() and not ln.startswith("#")}
+    assert "foxglove-sdk" in (REPO / "pyproject.toml").read_text().split("test = [", 1)[1]  # test ⊇ mcap
+    # the runtime stage gets the environment from the build stage only: no installers there
+    runtime = text.split("AS runtime", 1)[1]
+    assert "pip install" not in runtime and "apt-get" not in runtime
+    patterns = [ln.strip() for ln in (REPO / ".dockerignore").read_text().splitlines()
+                if ln.strip() and not ln.startswith("#")]
     for ln in lines:
         if ln.startswith("COPY") and "--from=" not in ln:
             for src in ln.split()[1:-1]:
                 assert (REPO / src).exists(), f"COPY source {src} missing"
-                assert src.rstrip("/") not in ignored, f"COPY source {src} excluded by .dockerignore"
+                files = [REPO / src] if (REPO / src).is_file() else [
+                    f for f in (REPO / src).rglob("*") if f.suffix in (".py", ".yaml")]
+                assert files, src
+                for f in files:
+                    rel = str(f.relative_to(REPO))
+                    assert "__pycache__" in rel or not _dockerignored(rel, patterns), \
+                        f"COPY source {rel} excluded by .dockerignore"
+    # the context is an allowlist: none of these reach the build
+    for rel in ("tests/unit/test_config.py", "docs/snftbsc.md", "bench/soak.py", ".venv/bin/python", ".git/HEAD",
+                "attctl/__pycache__/cli.cpython-311.pyc", "configs/attctl.service", "requirements/image.in"):
+        assert _dockerignored(rel, patterns), rel
+    for rel in ("configs/default.yaml", "attctl/cli.py", "sitl/plant.py", "pyproject.toml", "README.md"):
+        assert not _dockerignored(rel, patterns), rel
 
     hadolint = _hadolint()
     if hadolint is None:

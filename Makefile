@@ -24,10 +24,12 @@ paper: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports
 
 # The Docker image's lock, requirements/image.txt: pyproject.toml's runtime dependencies with the
 # plot and mcap extras, plus requirements/image.in (the build backend), resolved with uv for the

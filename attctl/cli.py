@@ -19,7 +19,7 @@ from attctl.logs import FORMATS, LEVELS, setup_logging
 
 #: Subcommands whose module parses its own arguments: name → (module, help).
 DELEGATED = {
-    "sitl": ("sitl.server", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
+    "sitl": ("sitl.cli", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
     "telemetry": ("attctl.telemetry.cli", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo.cli", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo.cli", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
@@ -98,31 +98,8 @@ def _run_parser() -> argparse.ArgumentParser:
     return p
 
 
-def cmd_run(argv: Sequence[str]) -> int:
-    """`attctl run`: 0 on a clean stop, 2 for a config error or a port in use, 1 for a runtime failure."""
-    from attctl import mavlink_io as mio
-    from attctl.service import Daemon
-
-    args = _run_parser().parse_args(argv)
-    setup_logging(args.log_level, args.log_format)
-    stops: list[int] = []
-    daemon: Daemon | None = None
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stops.append(signum)
-        if len(stops) == 1:
-            if daemon is not None:
-                daemon.stop()
-            return
-        # a second Ctrl-C / SIGTERM: rotors to zero (best effort) and out at once
-        try:
-            if daemon is not None and daemon.sim.link is not None:
-                daemon.sim.send_controls(daemon.clock(), 0, (0.0, 0.0, 0.0, 0.0), False)
-        finally:
-            os._exit(130)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+def _run_config(args: argparse.Namespace) -> AttctlConfig:
+    """The daemon's configuration from the command line (ConfigError naming the problem)."""
     if not (0 <= args.instance <= 254):
         raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
     sets = instance_sets(args.instance) + list(args.set)
@@ -131,24 +108,62 @@ def cmd_run(argv: Sequence[str]) -> int:
     if args.no_params:
         sets.append("params.store=false")
     cfg = load_config(AttctlConfig, args.config, sets)
-    if args.print_config:
-        import yaml
-
-        print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True))
-        return 0
     for fname in (args.tlog, cfg.record.tlog, cfg.record.state_file):
         if fname and not Path(fname).resolve().parent.is_dir():
             raise ConfigError(f"output directory of {fname} does not exist")
-    daemon = Daemon(cfg, tlog=args.tlog, max_wall=args.duration)
-    if args.check_config:
-        import yaml
+    return cfg
 
+
+class _StopSignals:
+    """SIGINT / SIGTERM: the first stops the daemon cleanly (also while it starts); a second one commands
+    the rotors to zero (best effort) and exits at once (130)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.daemon = None  # the attctl.service.Daemon, once built
+        signal.signal(signal.SIGINT, self)
+        signal.signal(signal.SIGTERM, self)
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.count += 1
+        d = self.daemon
+        if self.count == 1:
+            if d is not None:
+                d.stop()
+            return
+        try:
+            if d is not None and d.sim.link is not None:
+                d.sim.send_controls(d.clock(), 0, (0.0, 0.0, 0.0, 0.0), False)
+        finally:
+            os._exit(130)
+
+
+def _print_config(cfg: AttctlConfig) -> None:
+    import yaml
+
+    print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True), end="")
+
+
+def cmd_run(argv: Sequence[str]) -> int:
+    """`attctl run`: 0 on a clean stop, 2 for a config error or a port in use, 1 for a runtime failure."""
+    from attctl import mavlink_io as mio
+    from attctl.service import Daemon
+
+    args = _run_parser().parse_args(argv)
+    setup_logging(args.log_level, args.log_format)
+    signals = _StopSignals()
+    cfg = _run_config(args)
+    if args.print_config:
+        _print_config(cfg)
+        return 0
+    daemon = signals.daemon = Daemon(cfg, tlog=args.tlog, max_wall=args.duration)
+    if args.check_config:
         if daemon.params.store is not None:
             daemon.params.load_stored()  # the parameter file must parse too
-        print(yaml.safe_dump(to_dict(cfg), sort_keys=False, allow_unicode=True), end="")
+        _print_config(cfg)
         print("attctl run: configuration OK", file=sys.stderr)
         return 0
-    if stops:  # stopped while starting: nothing is open yet
+    if signals.count:  # stopped while starting: nothing is open yet
         print("attctl run: stopped during start-up", file=sys.stderr)
         return 0
     try:
@@ -161,7 +176,6 @@ def cmd_run(argv: Sequence[str]) -> int:
         daemon.shutdown()
         raise
     return daemon.run()
-
 
 
 def _top_parser() -> argparse.ArgumentParser:

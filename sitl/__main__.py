@@ -2,7 +2,7 @@
 
 import sys
 
-from sitl.server import main
+from sitl.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -38,11 +38,9 @@ the truth record `sitl.truth`; the minimal lockstep client is `sitl.client.SimCl
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import select
-import signal
 import socket
 import struct
 import sys
@@ -53,9 +51,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from attctl.config import ConfigError
-from attctl.mavlink_io import MAV, Endpoint, FastDecoder, FastEncoder, LinkError, MavCodec, UdpLink
-from sitl.config import SitlConfig, load_sitl_config
+from attctl.mavlink_io import MAV, Endpoint, FastDecoder, FastEncoder, MavCodec, UdpLink
+from sitl.config import SitlConfig
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
 
@@ -107,6 +104,29 @@ def _sanitise(values: Sequence[float], counters: SitlCounters) -> tuple[float, f
     while len(out) < 4:
         out.append(0.0)
     return (out[0], out[1], out[2], out[3])
+
+
+class _Pace:
+    """Lockstep pacing to `speed` × the wall clock (inf: as fast as possible): sleep until step k is due,
+    re-anchor after a stall of more than 50 ms (counted as an overrun) instead of catching up."""
+
+    def __init__(self, speed: float, dt: float, k: int) -> None:
+        self.paced = math.isfinite(speed)
+        self.wall_per_step = dt / speed if self.paced else 0.0
+        self.restart(time.monotonic(), k)
+
+    def restart(self, now: float, k: int) -> None:
+        self.anchor_wall, self.anchor_k = now, k
+
+    def wait(self, k: int, counters: SitlCounters) -> None:
+        if not self.paced:
+            return
+        lag = self.anchor_wall + (k - self.anchor_k) * self.wall_per_step - time.monotonic()
+        if lag > 0.0:
+            time.sleep(lag)
+        elif lag < -0.05:
+            self.restart(time.monotonic(), k)
+            counters.overruns += 1
 
 
 class SitlServer:
@@ -291,19 +311,41 @@ class SitlServer:
         if self.vehicle.k == self._end_k:
             self.stop = True
 
+    def _spin_for_answer(self, poll_now: Any, window: float) -> bool:
+        """Busy-poll the socket up to `window` s (monotonic); True when a datagram is waiting."""
+        end = time.monotonic() + window
+        ready = poll_now(0)
+        while not ready and time.monotonic() < end:
+            ready = poll_now(0)
+        return bool(ready)
+
+    def _actuators(self, data: bytes, addr: tuple) -> list[tuple[int, Sequence[float], int]]:
+        """The actuator messages of one datagram; the fast path for one unsigned HIL_ACTUATOR_CONTROLS
+        from the client with no injected loss."""
+        r = self._act.parse(data) if (addr == self.client and self._loss_in == 0.0) else None
+        if r is None:
+            return self._receive(data, addr)
+        self.counters.datagrams += 1
+        self.counters.actuator_in += 1
+        v = r[2]
+        return [(v[0], v[2:6], v[18])]
+
+    def _lockstep_step(self, pace: _Pace) -> None:
+        """The answer to the current state came: apply it, integrate one step, pace, send the next state."""
+        self._step()
+        state = self._build_state()
+        pace.wait(self.vehicle.k, self.counters)
+        self._send(state, state=True)
+        self._last_sent = time.monotonic()
+
     def _lockstep(self) -> None:
         veh = self.vehicle
         sock = self.sock
         resend = self.cfg.sim.resend_timeout
-        speed = self.speed
-        paced = math.isfinite(speed)
-        wall_per_step = self.cfg.sim.dt / speed if paced else 0.0
-        anchor_wall, anchor_k = time.monotonic(), veh.k
+        pace = _Pace(self.speed, self.cfg.sim.dt, veh.k)
         next_house = self._housekeeping(time.monotonic())
-        act_parse = self._act.parse
         monotonic = time.monotonic
         counters = self.counters
-        state = self._build_state()
         # Wake up at least every `tick` s to resend, heartbeat and check signals.
         tick = min(resend / 2.0, 0.05, self._hb_period / 2.0)
         sock.settimeout(None)
@@ -313,7 +355,6 @@ class SitlServer:
         spin = self.cfg.sim.spin_us * 1e-6
         poll = select.poll()
         poll.register(sock, select.POLLIN)
-        poll_now = poll.poll
         spin_hit = True  # the last answer came while spinning: keep spinning for the next one
         while not self.stop:
             now = monotonic()
@@ -324,47 +365,38 @@ class SitlServer:
                     counters.resends += 1
                 self._send(self._state, state=True)
                 self._last_sent = now
-                anchor_wall, anchor_k = now, veh.k  # a pause: do not catch up
+                pace.restart(now, veh.k)  # a pause: do not catch up
             if spin > 0.0:  # busy-poll a bounded window first: no cross-process wake-up when the answer is quick
-                end = monotonic() + (spin if spin_hit else min(spin, 50e-6))
-                ready = poll_now(0)
-                while not ready and monotonic() < end:
-                    ready = poll_now(0)
-                spin_hit = bool(ready)
+                spin_hit = self._spin_for_answer(poll.poll, spin if spin_hit else min(spin, 50e-6))
             try:  # blocking, bounded by SO_RCVTIMEO (one syscall per datagram)
                 data, addr = recvfrom(4096)
-            except (TimeoutError, BlockingIOError, InterruptedError):
+            except OSError:  # timeout, interrupted, or ICMP port unreachable from a client that went away
                 continue
-            except OSError:
-                continue  # e.g. ICMP port unreachable from a client that went away
-            # Fast path: one unsigned HIL_ACTUATOR_CONTROLS from the client, no injected loss.
-            r = act_parse(data) if (addr == self.client and self._loss_in == 0.0) else None
-            if r is not None:
-                counters.datagrams += 1
-                counters.actuator_in += 1
-                v = r[2]
-                acts = [(v[0], v[2:6], v[18])]
-            else:
-                acts = self._receive(data, addr)
-            for t_us, controls, mode in acts:
+            for t_us, controls, mode in self._actuators(data, addr):
                 if t_us != veh.t_us:
                     counters.stale_actuator += 1
                     continue
                 self._apply(controls, mode)
-                self._step()
-                state = self._build_state()
-                if paced:
-                    due = anchor_wall + (veh.k - anchor_k) * wall_per_step
-                    lag = due - monotonic()
-                    if lag > 0.0:
-                        time.sleep(lag)
-                    elif lag < -0.05:
-                        anchor_wall, anchor_k = monotonic(), veh.k
-                        counters.overruns += 1
-                self._send(state, state=True)
-                self._last_sent = monotonic()
+                self._lockstep_step(pace)
                 if self.stop:
                     break
+
+    def _drain_commands(self) -> bool:
+        """Real time: apply the newest command waiting (bounded drain); True when one came."""
+        got = False
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(4096)
+            except (BlockingIOError, InterruptedError, TimeoutError):
+                break
+            except OSError:
+                continue
+            acts = self._receive(data, addr)
+            if acts:
+                _, controls, mode = acts[-1]
+                self._apply(controls, mode)
+                got = True
+        return got
 
     def _realtime(self) -> None:
         veh = self.vehicle
@@ -385,20 +417,8 @@ class SitlServer:
             now = time.monotonic()
             if now >= next_house or self._usr1:
                 next_house = self._housekeeping(now)
-            # Inputs (bounded drain).
-            for _ in range(256):
-                try:
-                    data, addr = sock.recvfrom(4096)
-                except (BlockingIOError, InterruptedError, TimeoutError):
-                    break
-                except OSError:
-                    continue
-                acts = self._receive(data, addr)
-                if acts:
-                    _, controls, mode = acts[-1]
-                    self._apply(controls, mode)
-                    last_cmd = now
-                    timed_out = False
+            if self._drain_commands():
+                last_cmd, timed_out = now, False
             if not timed_out and now - last_cmd > cmd_timeout:
                 timed_out = True
                 self.counters.command_timeouts += 1
@@ -424,72 +444,3 @@ class SitlServer:
                 wait = min(due, next_house) - time.monotonic()
                 if wait > 0:
                     select.select([sock], [], [], min(wait, 0.1))
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="attctl sitl",
-                                description="The quadrotor attitude plant served over MAVLink/UDP "
-                                            "(lockstep or real time).")
-    p.add_argument("-c", "--config", help="SITL config YAML (see configs/sitl.yaml)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set sim.speed=max")
-    p.add_argument("--instance", type=int, default=0, metavar="N",
-                   help="vehicle instance N (as PX4's -i): sysid N+1, UDP port 4560+N (pairs with "
-                        "`attctl run --instance N`); --set still overrides")
-    p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """`attctl sitl` / `python -m sitl`. Exit 0 on SIGINT/SIGTERM, 2 on config or port errors."""
-    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    try:
-        if not (0 <= args.instance <= 254):
-            raise ConfigError(f"--instance: {args.instance} out of range [0, 254]")
-        inst = [f"sim.sysid={args.instance + 1}", f"sim.port={4560 + args.instance}"] if args.instance else []
-        cfg = load_sitl_config(args.config, inst + list(args.set))
-    except ConfigError as exc:
-        print(f"attctl sitl: config error: {exc}", file=sys.stderr)
-        return 2
-    if args.print_config:
-        import yaml
-
-        from attctl.config import to_dict
-
-        print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
-        return 0
-    holder: dict[str, Any] = {"server": None, "stop": False, "usr1": False}
-
-    def _stop(signum: int, _frame: Any) -> None:
-        holder["stop"] = True
-        if holder["server"] is not None:
-            holder["server"].stop = True
-
-    def _usr1(signum: int, _frame: Any) -> None:
-        if holder["server"] is not None:
-            holder["server"]._usr1 = True
-
-    old = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, _stop), (signal.SIGTERM, _stop),
-                                                (signal.SIGUSR1, _usr1))}
-    try:
-        try:
-            server = SitlServer(cfg)
-        except LinkError as exc:
-            print(f"attctl sitl: {exc} (sim.host/sim.port; is another SITL running?)", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            print(f"attctl sitl: cannot open {cfg.truth.file or 'the link'}: {exc}", file=sys.stderr)
-            return 2
-        holder["server"] = server
-        server.stop = holder["stop"]
-        return server.run()
-    except Exception as exc:  # runtime failure: say what, exit 1
-        print(f"attctl sitl: runtime error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -42,6 +42,17 @@ def render_table(doc: dict) -> str:
                f"CPU incl. publisher thread {tmeta.get('cpu_us_per_sample', float('nan')):.1f} µs/sample"
                if tel is not None else f"{'telemetry publish_state':34} {'—':>9}")
     out.append("")
+    out += _throughput_and_loops(doc, meta)
+    out.append(f"load average at start {meta.get('loadavg')}, at end {meta.get('loadavg_end', '—')}")
+    if meta.get("errors"):
+        out.append("")
+        out += [f"not measured: {e}" for e in meta["errors"]]
+    return "\n".join(out)
+
+
+def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
+    """The throughput and closed-loop part of the table."""
+    out: list[str] = []
     off = doc.get("offline_runs_per_s")
     mc = doc.get("montecarlo_runs_per_s")
     out.append(f"offline paper runs/s (1 law, 10 s @ 1 ms): {'—' if off is None else f'{off:.2f}'}")
@@ -82,8 +93,4 @@ def render_table(doc: dict) -> str:
     if dm:
         out.append(f"attctl demo --duration {dm['duration_s']:g}: flight {dm['flight_realtime_factor']:.1f}× real "
                    f"time, whole command {dm['command_wall_s']:.1f} s wall")
-    out.append(f"load average at start {meta.get('loadavg')}, at end {meta.get('loadavg_end', '—')}")
-    if meta.get("errors"):
-        out.append("")
-        out += [f"not measured: {e}" for e in meta["errors"]]
-    return "\n".join(out)
+    return out

@@ -10,10 +10,38 @@ import enum
 import json
 import math
 import numbers
-from pathlib import PurePath
 from typing import Any
 
 import numpy as np
+
+
+def _dict(obj: dict) -> dict:
+    return {k if isinstance(k, str) else str(to_jsonable(k)): to_jsonable(v) for k, v in obj.items()}
+
+
+def _dataclass(obj: Any) -> Any:
+    if isinstance(obj, type):  # a dataclass *class*: its name
+        return str(obj)
+    return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+
+
+#: (test, conversion) in order; the first that matches converts (`to_jsonable`).
+_RULES: tuple[tuple[Any, Any], ...] = (
+    (lambda o: o is None or isinstance(o, (bool, str)), lambda o: o),
+    (lambda o: isinstance(o, int), int),
+    (lambda o: isinstance(o, float), lambda o: o if math.isfinite(o) else None),
+    (lambda o: isinstance(o, dict), _dict),
+    (lambda o: isinstance(o, (list, tuple)), lambda o: [to_jsonable(v) for v in o]),
+    (lambda o: isinstance(o, np.ndarray), lambda o: to_jsonable(o.tolist())),
+    (lambda o: isinstance(o, np.generic), lambda o: to_jsonable(o.item())),
+    (lambda o: isinstance(o, enum.Enum), lambda o: o.name),
+    (dataclasses.is_dataclass, _dataclass),
+    (lambda o: isinstance(o, numbers.Integral), int),
+    (lambda o: isinstance(o, numbers.Rational), str),  # e.g. the exponent 1/7, exact
+    (lambda o: isinstance(o, numbers.Real), lambda o: to_jsonable(float(o))),
+    (lambda o: isinstance(o, (set, frozenset)), lambda o: [to_jsonable(v) for v in sorted(o, key=str)]),
+    (lambda o: isinstance(o, (bytes, bytearray)), lambda o: o.decode("utf-8", "replace")),
+)
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -22,37 +50,10 @@ def to_jsonable(obj: Any) -> Any:
     Dict keys become strings; Fractions and Paths become strings; dataclasses become dicts; enums their
     name; anything else its str().
     """
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, int):
-        return int(obj)
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(to_jsonable(k)) if not isinstance(k, str) else k: to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, enum.Enum):
-        return obj.name
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, numbers.Integral):
-        return int(obj)
-    if isinstance(obj, numbers.Rational):
-        return str(obj)  # e.g. the exponent 1/7, exact
-    if isinstance(obj, numbers.Real):
-        return to_jsonable(float(obj))
-    if isinstance(obj, (set, frozenset)):
-        return [to_jsonable(v) for v in sorted(obj, key=str)]
-    if isinstance(obj, (bytes, bytearray)):
-        return obj.decode("utf-8", "replace")
-    if isinstance(obj, PurePath):
-        return str(obj)
-    return str(obj)
+    for test, convert in _RULES:
+        if test(obj):
+            return convert(obj)
+    return str(obj)  # PurePath and anything else
 
 
 def _default(obj: Any) -> Any:

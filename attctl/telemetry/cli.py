@@ -180,33 +180,36 @@ class _Stop(Exception):
     pass
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """`attctl telemetry`: exit 0 on Ctrl-C / --duration / --count, 2 on usage errors, 1 on failure."""
-    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    err = sys.stderr
+def _usage_error(args: argparse.Namespace) -> tuple[int, str]:
+    """(exit code, message) of what is wrong with the arguments, (0, "") when nothing is."""
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        print(f"attctl telemetry: --duration: {args.duration} must be a positive number of seconds", file=err)
-        return 2
+        return 2, f"--duration: {args.duration} must be a positive number of seconds"
     if args.count is not None and args.count < 1:
-        print(f"attctl telemetry: --count: {args.count} must be >= 1", file=err)
-        return 2
+        return 2, f"--count: {args.count} must be >= 1"
     usage = _check_sinks(args)
     if usage:
-        print(f"attctl telemetry: {usage}", file=err)
-        return 2
+        return 2, usage
     missing = zenoh_missing()
     if missing:
-        print(f"attctl telemetry: {missing}", file=err)
-        return 1
+        return 1, missing
     selector = args.query or args.key
     try:
         check_key_expr(selector.split("?", 1)[0])
     except Exception as exc:
-        print(f"attctl telemetry: invalid key expression {selector!r}: {exc}", file=err)
-        return 2
+        return 2, f"invalid key expression {selector!r}: {exc}"
     if args.listen and args.mode == "client":
-        print("attctl telemetry: --listen needs --mode peer (a client does not listen)", file=err)
-        return 2
+        return 2, "--listen needs --mode peer (a client does not listen)"
+    return 0, ""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`attctl telemetry`: exit 0 on Ctrl-C / --duration / --count, 2 on usage errors, 1 on failure."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    err = sys.stderr
+    code, message = _usage_error(args)
+    if code:
+        print(f"attctl telemetry: {message}", file=err)
+        return code
     connect = args.connect or ([] if args.listen else [DEFAULT_ENDPOINT])
     try:
         cfg_json = zenoh_config_json(args.mode, args.listen, connect, args.multicast, True)

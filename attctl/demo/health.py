@@ -20,8 +20,8 @@ def _pid1_argv() -> list[str]:
     return [a.decode(errors="replace") for a in raw.split(b"\0") if a]
 
 
-def _daemon_gcs_port() -> int | None:
-    """PID 1's GCS local port when PID 1 is `attctl run` (from its -c and --set arguments); None when PID 1
+def _daemon_config() -> AttctlConfig | None | int:
+    """PID 1's configuration when PID 1 is `attctl run` (from its -c and --set arguments); None when PID 1
     is something else, -1 when its configuration does not load."""
     argv = _pid1_argv()
     if "run" not in argv:
@@ -31,30 +31,45 @@ def _daemon_gcs_port() -> int | None:
     p.add_argument("--set", action="append", default=[])
     known, _ = p.parse_known_args(argv[argv.index("run") + 1:])
     try:
-        return load_config(AttctlConfig, known.config, known.set).links.gcs_local_port
+        return load_config(AttctlConfig, known.config, known.set)
     except ConfigError:
         return -1
 
 
-def healthcheck(port: int | None = None, timeout: float = 3.0) -> int:
+def _signing_key(cfg: AttctlConfig | None) -> bytes | None:
+    """The daemon's signing key (with signing on it answers signed senders only), None when off."""
+    if cfg is None or not cfg.signing.key_file:
+        return None
+    from attctl.mavlink_io import signing_key_from_file
+
+    try:
+        return signing_key_from_file(cfg.signing.key_file)
+    except (OSError, ValueError):
+        return None
+
+
+def healthcheck(port: int | None = None, timeout: float = 3.0, key: bytes | None = None) -> int:
     """The Dockerfile's HEALTHCHECK: 0 healthy, 1 not.
 
     When the container runs the daemon (`attctl run` as PID 1, or `port` given), send a MAVLink
     HEARTBEAT to its GCS link's local UDP port on 127.0.0.1 (`links.gcs_local_port`, default
     18570, from PID 1's `-c FILE` and `--set` arguments) and wait up to `timeout` s for the daemon's
     HEARTBEAT (it answers whoever talks to it, 1 Hz). Any other command (demo, sitl): healthy while
-    it runs."""
+    it runs. With signing on (the daemon's `signing.key_file`), the probe is signed with that key, on a
+    link id of its own (250): the daemon answers signed senders only."""
+    cfg = None
     if port is None:
-        port = _daemon_gcs_port()
-        if port is None:
+        found = _daemon_config()
+        if found is None:
             return 0
-        if port < 0:
+        if isinstance(found, int):
             return 1
+        cfg, port = found, found.links.gcs_local_port
         if port == 0:
             return 0  # an ephemeral port cannot be probed
     from attctl.mavlink_io import MAV, MavCodec
 
-    codec = MavCodec(255, 190)
+    codec = MavCodec(255, 190, key if key is not None else _signing_key(cfg), link_id=250)
     hb = codec.encode("heartbeat", MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE)
     deadline = time.monotonic() + timeout
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

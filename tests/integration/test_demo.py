@@ -429,6 +429,27 @@ def test_healthcheck_probes_a_running_daemon_over_mavlink(tmp_path: Path) -> Non
         assert ok == 0, d.text()
 
 
+def test_healthcheck_signs_its_probe_when_the_daemon_signs(tmp_path: Path) -> None:
+    """With signing on the daemon answers signed senders only: the probe signs with the daemon's key."""
+    key_file = tmp_path / "key"
+    key_file.write_text("a health check passphrase")
+    from attctl.mavlink_io import signing_key_from_file
+
+    with procs.ChildGroup(tmp_path) as group:
+        sinks = [f"udpout:127.0.0.1:{procs.port_of(group.udp_socket())}" for _ in range(3)]
+        d = group.start("run", procs.python_argv("attctl", "run", "--duration", "20", *procs.set_args([
+            "links.gcs_local_port=0", "links.offboard_local_port=0", f"links.sim={sinks[0]}",
+            f"links.gcs={sinks[1]}", f"links.offboard={sinks[2]}", "telemetry.enabled=false",
+            f"signing.key_file={key_file}"])), cwd=REPO)
+        port = d.wait_ready()["gcs_local_port"]
+        ok = 1
+        end = time.monotonic() + 30.0
+        while ok != 0 and time.monotonic() < end and d.alive():
+            ok = healthcheck(port, timeout=2.0, key=signing_key_from_file(key_file))
+        assert ok == 0, d.text()
+        assert healthcheck(port, timeout=1.5) == 1  # an unsigned probe gets no answer
+
+
 # ---------------------------------------------------------------------------- configs/ examples
 
 DAEMON_EXAMPLES = ("demo.yaml", "realtime.yaml", "signed.yaml", "vehicle2.yaml")

@@ -24,15 +24,21 @@ _TAU = 2.0 * math.pi
 
 
 def wrap_angle(x: np.ndarray | float, out: np.ndarray | None = None) -> np.ndarray:
-    """Wrap angles (rad) to (−π, π]; NaN and ±inf give NaN. `out` (same shape, float) is filled in place."""
+    """Wrap angles (rad) to (−π, π]; NaN and ±inf give NaN. `out` (same shape, float) is filled in place.
+
+    y = (x + π) mod 2π − π. When every x + π already lies in [0, 2π) (the usual case: errors near
+    zero), the mod is the identity (fmod is exact, and numpy's mod of +0 is +0), so it is skipped:
+    same bits, ~10× cheaper (float mod is the slowest ufunc on the Monte Carlo path)."""
     if out is None:
         y = np.array(x, dtype=float)
         y += _PI
     else:
         y = np.add(x, _PI, out=out)
-    np.mod(y, _TAU, out=y)
+    if y.size and not (y.min() >= 0.0 and y.max() < _TAU):  # NaN fails both: the full path
+        np.mod(y, _TAU, out=y)
     y -= _PI
-    np.copyto(y, _PI, where=(y == -_PI))
+    if y.size and not y.min() > -_PI:  # (NaN too)
+        np.copyto(y, _PI, where=(y == -_PI))
     return y
 
 

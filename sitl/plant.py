@@ -38,9 +38,9 @@ def from_paper_order(x: np.ndarray | tuple[float, ...]) -> np.ndarray:
 
 PAPER_X0 = from_paper_order(PAPER_X0_PAPER_ORDER)
 
-__all__ = ["PAPER_X0", "PAPER_X0_PAPER_ORDER", "PaperPlantParams", "RigidBodyParams", "ScalarPaperStepper",
-           "ScalarRigidBodyStepper", "angular_momentum_ned", "from_paper_order", "paper_rhs", "paper_step",
-           "rigid_body_rhs", "rigid_body_state", "rigid_body_step", "rk4_step", "rotational_energy"]
+__all__ = ["PAPER_X0", "PAPER_X0_PAPER_ORDER", "PaperBatchStepper", "PaperPlantParams", "RigidBodyParams",
+           "ScalarPaperStepper", "ScalarRigidBodyStepper", "angular_momentum_ned", "from_paper_order", "paper_rhs",
+           "paper_step", "rigid_body_rhs", "rigid_body_state", "rigid_body_step", "rk4_step", "rotational_energy"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,92 @@ def paper_step(
     for _ in range(substeps):
         x = rk4_step(paper_rhs, x, h, torque, params, residual_rotor_speed, disturbance)
     return x
+
+
+class PaperBatchStepper:
+    """`paper_step` for a batch of B runs, in place, on separate C-contiguous angle and rate arrays.
+
+    The same arithmetic as `paper_step(x, torque, params, dt, substeps)` (same operations in the same
+    order, so the same bits; tests/unit/test_plant.py) with what does not change between calls
+    hoisted: the per-run constants of eq. (8) (J_y − J_z, …, J_r Ω_r), the torque term (u + 0)/J
+    (held over the step), the RK4 intermediate angles (the paper model's ẋ does not depend on
+    them) and every temporary (buffers allocated once). Ω_r is the constant of `params`; no
+    external disturbance. For the Monte Carlo loop (sitl/montecarlo/simulation.py).
+    """
+
+    def __init__(self, params: PaperPlantParams, n: int) -> None:
+        def rows(v: float | np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+            return np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float), shape))
+
+        J = rows(params.inertia, (n, 3))
+        self.J, self.drag, self.signed = J, rows(params.drag, (n, 3)), params.signed_drag
+        jx, jy, jz = J[:, 0], J[:, 1], J[:, 2]
+        self.cross = (jy - jz, jz - jx, jx - jy)  # the Euler terms' inertia differences, eqs. (1)–(3)
+        self.jr_or = rows(np.asarray(params.rotor_inertia) * np.asarray(params.residual_rotor_speed), (n,))
+        e = lambda: np.empty((n, 3))  # noqa: E731
+        self.a, self.f, self.d, self.w, self.sw, self.sa, self.tmp = e(), e(), e(), e(), e(), e(), e()
+        self.t1 = np.empty(n)
+
+    def _acc(self, w: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """ω̇ = (u + 0)/J + f_ξ(ω) (eq. 8, `lumped_dynamics`' order of operations) into `out`."""
+        f, d, t1, (cx, cy, cz), jr_or = self.f, self.d, self.t1, self.cross, self.jr_or
+        p, q, r = w[:, 0], w[:, 1], w[:, 2]
+        np.multiply(self.drag, w, out=d)
+        if self.signed:
+            np.multiply(d, np.abs(w, out=out), out=d)
+        else:
+            d *= w
+        f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+        np.multiply(q, r, out=f0)
+        f0 *= cx
+        f0 -= d[:, 0]
+        f0 -= np.multiply(jr_or, q, out=t1)
+        np.multiply(p, r, out=f1)
+        f1 *= cy
+        f1 -= d[:, 1]
+        f1 += np.multiply(jr_or, p, out=t1)
+        np.multiply(p, q, out=f2)
+        f2 *= cz
+        f2 -= d[:, 2]
+        f /= self.J
+        return np.add(self.a, f, out=out)
+
+    def step(self, angles: np.ndarray, rates: np.ndarray, torque: np.ndarray, dt: float, substeps: int = 1,
+             angles_out: np.ndarray | None = None, rates_out: np.ndarray | None = None) -> None:
+        """Advance (angles (B, 3) rad, rates (B, 3) rad/s) by dt (s) with the torque [u2, u3, u4] (B, 3)
+        N·m held, in `substeps` RK4 steps; the new state goes to (angles_out, rates_out), by default the
+        inputs themselves (in place)."""
+        angles_out = angles if angles_out is None else angles_out
+        rates_out = rates if rates_out is None else rates_out
+        a, w, sw, sa, tmp = self.a, self.w, self.sw, self.sa, self.tmp
+        np.add(torque, 0.0, out=a)  # (u + disturbance)/J, as paper_rhs (−0 + 0 = +0 included)
+        a /= self.J
+        h = dt / substeps
+        hh, c = 0.5 * h, h / 6.0
+        for _ in range(substeps):
+            # k_i = (ω_i, ω̇(ω_i)); ω2 = ω + h/2 ω̇1, ω3 = ω + h/2 ω̇2, ω4 = ω + h ω̇3 (the stages' angles are
+            # never needed); running sums Σ = ((k1 + 2 k2) + 2 k3) + k4, in paper_step's order.
+            self._acc(rates, sw)  # sw: Σ of the rate derivatives, = ω̇1
+            np.multiply(sw, hh, out=w)
+            w += rates  # ω2
+            np.multiply(w, 2.0, out=sa)
+            sa += rates  # sa: Σ of the angle derivatives, = ω1 + 2 ω2
+            for stage in (2, 3, 4):
+                self._acc(w, tmp)  # ω̇2, ω̇3, ω̇4
+                if stage == 4:
+                    sw += tmp
+                    sa += w
+                    break
+                sw += np.multiply(tmp, 2.0, out=self.d)  # (d is free between calls of _acc)
+                np.multiply(tmp, hh if stage == 2 else h, out=w)
+                w += rates  # ω3, ω4
+                if stage == 2:
+                    sa += np.multiply(w, 2.0, out=self.d)
+            sa *= c
+            np.add(angles, sa, out=angles_out)
+            sw *= c
+            np.add(rates, sw, out=rates_out)
+            angles, rates = angles_out, rates_out
 
 
 # ---------------------------------------------------------------------------

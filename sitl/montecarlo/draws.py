@@ -130,6 +130,15 @@ class CounterNoise:
 
     def normals(self, k: int) -> np.ndarray:
         """(B, 6) standard normals for step k (a view of an internal buffer)."""
+        u, c, s = self.polar(k)
+        m = s.shape[-1]
+        np.multiply(u, c, out=self.out[:, :m])
+        np.multiply(u, s, out=self.out[:, m:])
+        return self.out
+
+    def polar(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, cos θ, sin θ) of step k, each (B, 3) (internal buffers): the normals are r·cos θ
+        (the first three of `normals`) and r·sin θ (the last three)."""
         z, t, u, b, b2, s, c = self._z, self._t, self._u, self._b, self._b2, self._s, self._c
         np.add(self.keys, np.uint64(((k + 1) * _GAMMA) & _MASK64), out=z)
         np.right_shift(z, _S30, out=t)
@@ -172,7 +181,4 @@ class CounterNoise:
             np.multiply(s, s, out=s)
             np.subtract(b2, s, out=c)
             np.multiply(b, 2.0, out=s)
-        m = s.shape[-1]
-        np.multiply(u, c, out=self.out[:, :m])
-        np.multiply(u, s, out=self.out[:, m:])
-        return self.out
+        return u, c, s

@@ -3,7 +3,7 @@
 A control step (`simulate_group`) is: measured state (true + noise, `SensorNoise`) →
 the law (`attctl.core.registry.make_law`, array form, nominal model; `LawStage`) → output delay (`DelayLine`)
 → eq. (4) allocation (`Allocation`, `attctl.core.allocation.Mixer`) → rotor lag
-(`RotorLagStage`, `attctl.core.rotors.RotorLag`) → `sitl.plant.paper_step` (RK4,
+(`RotorLagStage`, `attctl.core.rotors.RotorLag`) → `sitl.plant.PaperBatchStepper` (`paper_step`'s RK4,
 torque held) → divergence check (`DivergenceGuard`) →
 `attctl.core.metrics.MetricsAccumulator` (the one metrics implementation, fed the true
 z1 and the commanded torque, as `attctl paper` does). There is no Python loop over runs.
@@ -41,7 +41,7 @@ from attctl.core.registry import make_law
 from attctl.core.rotors import RotorLag
 from sitl.montecarlo.config import MonteCarloConfig
 from sitl.montecarlo.draws import CounterNoise, Draws
-from sitl.plant import PAPER_X0, PaperPlantParams, paper_step
+from sitl.plant import PAPER_X0, PaperBatchStepper, PaperPlantParams
 
 RUN_METRICS = ("diverged", "sat_max_s", "sat_frac", "success")
 PROGRESS_EVERY = 250  # control steps between progress reports
@@ -82,21 +82,26 @@ class SensorNoise:
 
     def __init__(self, d: Draws) -> None:
         self.noise = CounterNoise(d.noise_key)
-        self.sig = np.empty((d.n, 6))
-        self.sig[:, :3] = d.angle_noise_std[:, None]
-        self.sig[:, 3:] = d.rate_noise_std[:, None]
-        self.meas = np.empty((d.n, 6))
+        self.sig_a = np.repeat(d.angle_noise_std[:, None], 3, axis=1)
+        self.sig_r = np.repeat(d.rate_noise_std[:, None], 3, axis=1)
+        self.meas_a, self.meas_r = np.empty((d.n, 3)), np.empty((d.n, 3))
         self.z1_true = np.empty((d.n, 3))
 
-    def measure(self, x: np.ndarray, k: int) -> np.ndarray:
-        """The measured state (B, 6) at step k (an internal buffer)."""
-        np.multiply(self.noise.normals(k), self.sig, out=self.meas)
-        self.meas += x
-        return self.meas
+    def measure(self, ang: np.ndarray, rates: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The measured angles and rates (B, 3) at step k (internal buffers): n·σ + x."""
+        r, cos, sin = self.noise.polar(k)
+        ma, mr = self.meas_a, self.meas_r
+        np.multiply(r, cos, out=ma)
+        ma *= self.sig_a
+        ma += ang
+        np.multiply(r, sin, out=mr)
+        mr *= self.sig_r
+        mr += rates
+        return ma, mr
 
-    def true_error(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    def true_error(self, ang: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """The true tracking error z1 = wrap(ξ − ξ_d) (B, 3), rad, for the metrics (an internal buffer)."""
-        np.subtract(x[:, :3], ref, out=self.z1_true)
+        np.subtract(ang, ref, out=self.z1_true)
         wrap_angle(self.z1_true, out=self.z1_true)
         return self.z1_true
 
@@ -109,20 +114,18 @@ class LawStage:
     def __init__(self, law: str, cfg: MonteCarloConfig, af: Airframe, ts: np.ndarray,
                  noise: SensorNoise | None) -> None:
         self.law = make_law(law, cfg.gains.law_params(), af)
-        self.ts = ts
+        self.ts = ts.tolist()
         self.ref, self.ref_rate, self.ref_acc, _ = paper_trajectory(ts)
         self.noise = noise
 
-    def step(self, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, k: int, ang: np.ndarray, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Torque command u (B, 3), N·m, at step k, and the true z1 (B, 3), rad."""
         ref, noise = self.ref[k], self.noise
         r = Reference(ref, self.ref_rate[k], self.ref_acc[k])
-        t = float(self.ts[k])
         if noise is not None:
-            meas = noise.measure(x, k)
-            u, _, _ = self.law.step(t, AttitudeState(meas[:, :3], meas[:, 3:]), r)
-            return u, noise.true_error(x, ref)
-        u, z1, _ = self.law.step(t, AttitudeState(x[:, :3], x[:, 3:]), r)
+            u, _, _ = self.law.step(self.ts[k], AttitudeState(*noise.measure(ang, rates, k)), r)
+            return u, noise.true_error(ang, ref)
+        u, z1, _ = self.law.step(self.ts[k], AttitudeState(ang, rates), r)
         return u, z1
 
 
@@ -133,37 +136,46 @@ class DelayLine:
     def __init__(self, length: int, delay_periods: np.ndarray) -> None:
         self.L, self.B = length, len(delay_periods)
         self.line = np.zeros((length * self.B, 3))  # torque commands of the last L periods
-        self.ar = np.arange(self.B)
-        self.delay = delay_periods
+        ar = np.arange(self.B)
+        # rows of `line` to read at a step k ≡ s (mod L): slot (k − delay) mod L of each run
+        self.rows = [((s - delay_periods) % length) * self.B + ar for s in range(length)]
+        self.out = np.empty((self.B, 3))
 
     def push(self, k: int, u: np.ndarray) -> np.ndarray:
-        """Store the command u (B, 3) of step k; the command to apply now (B, 3), N·m."""
+        """Store the command u (B, 3) of step k; the command to apply now (B, 3), N·m (an internal buffer)."""
         L, B = self.L, self.B
         slot = k % L
         self.line[slot * B:(slot + 1) * B] = u
-        return self.line[((k - self.delay) % L) * B + self.ar]
+        return np.take(self.line, self.rows[slot], axis=0, out=self.out)
 
 
 class RotorLagStage:
     """The rotors behind the allocation: exact first-order lag (per-run τ, s) from hover speed; the
-    plant sees the eq. (4) torques of the step's mean rotor speeds."""
+    plant sees the eq. (4) torques of the step's mean rotor speeds.
+
+    Rotor arrays are held rotor-major, (4, B), and handed to the core functions as their (B, 4)
+    transposes: every per-rotor column is then contiguous (numpy's fast loops)."""
 
     def __init__(self, tau: np.ndarray, dt: float, mixer: Mixer, hover_thrust: float) -> None:
         B = len(tau)
         self.lag = RotorLag(tau, dt)
         self.c, self.arm_length, self.yaw_ratio = mixer.c, mixer.arm_length, mixer.yaw_ratio
-        self.w = np.full((B, 4), math.sqrt(hover_thrust / (4.0 * self.c)))  # rotor speeds, rad/s
-        self.w_cmd = np.empty((B, 4))  # commanded speeds (rad/s), written by the allocation
-        self.w_mean = np.empty((B, 4))
-        self.wr = np.empty((B, 4))
+        self.w = np.full((4, B), math.sqrt(hover_thrust / (4.0 * self.c)))  # rotor speeds, rad/s
+        self.w_cmd = np.empty((4, B))  # commanded speeds (rad/s), written by the allocation
+        self.w_mean = np.empty((4, B))
+        self.wr = np.empty((4, B))
+        self.tq = np.empty((B, 3))
 
     def torque(self) -> np.ndarray:
-        """Step the lag towards `w_cmd`; the torques [u2, u3, u4] (B, 3), N·m, of the mean speeds."""
+        """Step the lag towards `w_cmd`; the torques [u2, u3, u4] (B, 3), N·m, of the mean speeds
+        (an internal buffer)."""
         w_mean = self.w_mean
-        self.lag.step_into(self.w, self.w_cmd, w_mean)
+        self.lag.step_into(self.w.T, self.w_cmd.T, w_mean.T)
         w_mean *= w_mean
         w_mean *= self.c  # per-rotor thrust cΩ² (N) of the mean speed
-        return wrench(w_mean, self.arm_length, self.yaw_ratio, out=self.wr)[:, 1:]
+        wrench(w_mean.T, self.arm_length, self.yaw_ratio, out=self.wr.T)
+        np.copyto(self.tq, self.wr.T[:, 1:])
+        return self.tq
 
 
 class Allocation:
@@ -171,7 +183,7 @@ class Allocation:
 
     Demands strictly inside the limits are realised exactly (M·M⁻¹·u = u); the others go through
     `Mixer.allocate`'s sequential desaturation. With `rotors`, the rotor speeds go to the lag
-    stage and the plant gets its torques."""
+    stage and the plant gets its torques. Per-rotor thrusts are held rotor-major, (4, B)."""
 
     def __init__(self, cfg: MonteCarloConfig, af: Airframe, d: Draws, varying_limits: bool) -> None:
         B = d.n
@@ -182,26 +194,28 @@ class Allocation:
         self.run_mixer = (Mixer(af.arm_length, af.thrust_coeff, af.yaw_ratio, d.rotor_speed_min,
                                 d.rotor_speed_max) if varying_limits else None)
         c = self.mixer.c
-        self.minv = self.mixer.M_inv
-        self.t_base = self.minv[:, 0] * self.thrust  # (4,) thrust share of each rotor
+        minv = self.mixer.M_inv
+        self.t_base = (minv[:, 0] * self.thrust)[:, None]  # (4, 1) thrust share of each rotor
+        self.m_roll, self.m_pitch, self.m_yaw = minv[:, 1:2], minv[:, 2:3], minv[:, 3:4]  # (4, 1) each
         t_lo = c * d.rotor_speed_min**2
         t_hi = c * d.rotor_speed_max**2
         margin = 1e-9 * (t_hi - t_lo)  # strictly inside: no doubt that Mixer.allocate would not saturate
         self.t_lo_in, self.t_hi_in = t_lo + margin, t_hi - margin
-        self.T = np.empty((B, 4))
+        self.T = np.empty((4, B))
         self.t_a, self.t_b = np.empty(B), np.empty(B)
-        self.tmp = np.empty((B, 4))
+        self.tmp = np.empty((4, B))
         self.no_sat = np.zeros(B, dtype=bool)
 
     def apply(self, u_cmd: np.ndarray, rotors: RotorLagStage | None) -> tuple[np.ndarray, np.ndarray]:
         """Torque demand (B, 3), N·m → (torque applied to the plant (B, 3), N·m; saturated (B,))."""
-        T, tmp, t_a, t_b, minv = self.T, self.tmp, self.t_a, self.t_b, self.minv
-        np.add(self.t_base, np.multiply(u_cmd[:, 0:1], minv[:, 1], out=tmp), out=T)
-        T += np.multiply(u_cmd[:, 1:2], minv[:, 2], out=tmp)
-        T += np.multiply(u_cmd[:, 2:3], minv[:, 3], out=tmp)
-        np.minimum(np.minimum(T[:, 0], T[:, 1], out=t_a), np.minimum(T[:, 2], T[:, 3], out=t_b), out=t_a)
+        T, tmp, t_a, t_b = self.T, self.tmp, self.t_a, self.t_b
+        # T_i = M⁻¹[i, 0] u1 + M⁻¹[i, 1] u2 + M⁻¹[i, 2] u3 + M⁻¹[i, 3] u4, in this order
+        np.add(self.t_base, np.multiply(u_cmd[:, 0], self.m_roll, out=tmp), out=T)
+        T += np.multiply(u_cmd[:, 1], self.m_pitch, out=tmp)
+        T += np.multiply(u_cmd[:, 2], self.m_yaw, out=tmp)
+        np.minimum(np.minimum(T[0], T[1], out=t_a), np.minimum(T[2], T[3], out=t_b), out=t_a)
         inside = t_a >= self.t_lo_in
-        np.maximum(np.maximum(T[:, 0], T[:, 1], out=t_a), np.maximum(T[:, 2], T[:, 3], out=t_b), out=t_a)
+        np.maximum(np.maximum(T[0], T[1], out=t_a), np.maximum(T[2], T[3], out=t_b), out=t_a)
         inside &= t_a <= self.t_hi_in
         if rotors is not None:
             np.sqrt(np.divide(T, self.mixer.c, out=rotors.w_cmd), out=rotors.w_cmd)
@@ -217,7 +231,7 @@ class Allocation:
             sat = self.no_sat.copy()
             sat[idx] = al.saturated[:m]
             if rotors is not None:
-                rotors.w_cmd[idx] = al.rotor_speed[:m]
+                rotors.w_cmd[:, idx] = al.rotor_speed[:m].T
             else:
                 tq = u_cmd.copy()
                 tq[idx] = al.torque[:m]
@@ -234,19 +248,27 @@ class DivergenceGuard:
         self.max_rate = max_rate
         self.frozen = np.zeros(n, dtype=bool)
         self.any_frozen = False
+        self.z1 = np.empty((n, 3))
+        self.abs_rate = np.empty((n, 3))
 
     def mask(self, z1: np.ndarray) -> np.ndarray:
         """z1 with NaN rows for the frozen runs."""
-        return np.where(self.frozen[:, None], np.nan, z1) if self.any_frozen else z1
+        if not self.any_frozen:
+            return z1
+        np.copyto(self.z1, z1)
+        self.z1[self.frozen] = np.nan
+        return self.z1
 
-    def check(self, x: np.ndarray, x_new: np.ndarray) -> np.ndarray:
-        """The state after the step: x_new, with the runs that diverged now or before kept at x."""
-        rate_ok = np.abs(x_new[:, 3:]) <= self.max_rate
-        if not rate_ok.all():
+    def check(self, ang: np.ndarray, rates: np.ndarray, ang_new: np.ndarray, rates_new: np.ndarray) -> None:
+        """The state after the step (ang_new, rates_new, fixed in place): the runs that diverged now or
+        before are kept at (ang, rates)."""
+        a = np.abs(rates_new, out=self.abs_rate)
+        if not a.max() <= self.max_rate:  # NaN fails too
+            rate_ok = a <= self.max_rate
             self.frozen |= ~rate_ok.all(axis=1)
             self.any_frozen = True
-            x_new[self.frozen] = x[self.frozen]
-        return x_new
+            ang_new[self.frozen] = ang[self.frozen]
+            rates_new[self.frozen] = rates[self.frozen]
 
 
 # ---------------------------------------------------------------------------
@@ -283,17 +305,23 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
     delay = DelayLine(p.delay, d.delay_periods) if p.delay else None
     alloc = Allocation(cfg, af, d, p.varying_limits) if p.eq4 else None
     rotors = RotorLagStage(d.rotor_lag_tau, dt, alloc.mixer, af.hover_thrust) if alloc is not None and p.lag else None
-    plant = true_plant(af, d)
+    plant = PaperBatchStepper(true_plant(af, d), B)
     x = initial_state(d)
+    # the state, double-buffered: (angles, rates) now and after the step, each (B, 3) C-contiguous
+    ang, rates = np.ascontiguousarray(x[:, :3]), np.ascontiguousarray(x[:, 3:])
+    ang_next, rates_next = np.empty_like(ang), np.empty_like(rates)
     guard = DivergenceGuard(B, cfg.max_rate)
     acc = MetricsAccumulator(dt, cfg.duration, (B, 3), tol=cfg.spec.settle_tol)
+    substeps = cfg.plant_substeps
     with np.errstate(all="ignore"):
         for k in range(n):
-            u, z1_true = control.step(k, x)
+            u, z1_true = control.step(k, ang, rates)
             u_cmd = delay.push(k, u) if delay is not None else u
             tq, sat = alloc.apply(u_cmd, rotors) if alloc is not None else (u_cmd, None)
             acc.update(guard.mask(z1_true), u, saturated=sat)
-            x = guard.check(x, paper_step(x, tq, plant, dt, cfg.plant_substeps))
+            plant.step(ang, rates, tq, dt, substeps, ang_next, rates_next)
+            guard.check(ang, rates, ang_next, rates_next)
+            ang, ang_next, rates, rates_next = ang_next, ang, rates_next, rates
             if progress is not None and (k + 1) % PROGRESS_EVERY == 0:
                 progress(B * PROGRESS_EVERY)
     if progress is not None and n % PROGRESS_EVERY:

@@ -180,7 +180,13 @@ class LawParams:
 
 def sig(z: np.ndarray, a: float) -> np.ndarray:
     """sig(z)^a = sign(z)·|z|^a, the real odd root for a = odd/odd."""
-    return np.sign(z) * np.abs(z) ** a
+    z = np.asarray(z, dtype=float)
+    if z.ndim == 0:
+        return np.sign(z) * np.abs(z) ** a
+    out = np.abs(z)
+    np.power(out, a, out=out)  # (a is odd/odd in (0, 1): never one of numpy's special exponents)
+    out *= np.sign(z)
+    return out
 
 
 def sig_scalar(z: float, a: float) -> float:
@@ -203,32 +209,55 @@ def _pow_neg(x: float, e: float) -> float:
 def shaping(law: str, z: np.ndarray, a: float, width: float) -> tuple[np.ndarray, np.ndarray]:
     """The virtual-control shaping φ(z) and its derivative φ′(z) for `law`.
 
-    z in rad; returns (φ, φ′). NFTBSC's φ′ is 0 at z = 0 (its limit).
+    z in rad; returns (φ, φ′) (new arrays; for cbsc φ is z itself). NFTBSC's φ′ is 0 at z = 0 (its limit).
+    Written with in-place updates of its own temporaries (fewer passes over a Monte Carlo batch); the
+    operations and their order are those of the formulas, so the values are the same bits.
     """
     if law == "cbsc":
         return z, np.ones_like(z)
+    if law not in ("sftbsc", "nftbsc"):
+        raise KeyError(f"unknown law {law!r}; choose one of {', '.join(PAPER_LAWS)}")
+    z = np.asarray(z, dtype=float)
+    if z.ndim == 0:  # the in-place forms need arrays: as a 1-vector
+        phi, dphi = shaping(law, z.reshape(1), a, width)
+        return phi.reshape(()), dphi.reshape(())
     absz = np.abs(z)
     if law == "sftbsc":
-        phi = np.sign(z) * absz**a
-        dphi = a * np.maximum(absz, SFTBSC_Z_FLOOR) ** (a - 1.0)
+        phi = absz**a
+        phi *= np.sign(z)  # sig(z)^a
+        dphi = np.maximum(absz, SFTBSC_Z_FLOOR, out=absz)
+        np.power(dphi, a - 1.0, out=dphi)
+        dphi *= a  # a·max(|z|, floor)^(a−1)
         return phi, dphi
-    if law == "nftbsc":
-        with np.errstate(over="ignore"):
-            x = (z / width) ** 2  # may overflow to inf for a tiny l: then gate = 1, e^{−x} = 0
-        gate = -np.expm1(-x)  # 1 − e^{−(z/l)²}, accurate for small z
-        ex = np.exp(-x)
-        pa = absz**a
-        phi = np.sign(z) * pa * gate
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.divide(z, width)
+        np.square(x, out=x)  # (z/l)²; may overflow to inf for a tiny l: then gate = 1, e^{−x} = 0
+        ex = np.negative(x)
+        gate = np.expm1(ex)
+        np.negative(gate, out=gate)  # 1 − e^{−(z/l)²}, accurate for small z
+        np.exp(ex, out=ex)
+        phi = np.sign(z)
+        phi *= absz**a
+        phi *= gate  # sig(z)^a (1 − e^{−x})
         nz = absz > 0.0
-        safe = np.where(nz, absz, 1.0)
+        all_nz = bool(nz.all())
+        safe = absz if all_nz else np.where(nz, absz, 1.0)
         # φ′ = |z|^(a−1) [a (1 − e^{−x}) + 2x e^{−x}], x = (z/l)²; the second term is
         # sig(z)^a (2z/l²) e^{−x} written without 1/l² (which overflows for a tiny l).
-        with np.errstate(over="ignore", invalid="ignore"):
+        if x.max() < math.inf:  # every x finite (x >= 0; NaN fails)
+            xe = np.multiply(x, ex, out=x)
+        else:
             xe = np.where(np.isfinite(x), x * ex, 0.0)
-            dphi = safe ** (a - 1.0) * (a * gate + 2.0 * xe)
+        dphi = safe ** (a - 1.0)
+        gate *= a
+        xe *= 2.0
+        gate += xe
+        dphi *= gate
         # Non-finite only when |z| is so small that |z|^(a−1) overflows: φ′ → 0 there.
-        return phi, np.where(nz & np.isfinite(dphi), dphi, 0.0)
-    raise KeyError(f"unknown law {law!r}; choose one of {', '.join(PAPER_LAWS)}")
+        ok = np.isfinite(dphi)
+        if not (all_nz and ok.all()):
+            np.copyto(dphi, 0.0, where=~(nz & ok))
+    return phi, dphi
 
 
 def _shape_cbsc(z: float, a: float, width: float) -> tuple[float, float]:
@@ -305,15 +334,43 @@ def law_torque(
     """
     a = params.a
     k1, k2 = params.k1, params.k2
-    z1 = wrap_angle(angles - ref_angle)  # eq. (9), wrapped to (−π, π]
+    z1 = np.subtract(angles, ref_angle)
+    z1 = wrap_angle(z1, out=z1) if isinstance(z1, np.ndarray) else wrap_angle(z1)  # eq. (9), to (−π, π]
     phi, dphi = shaping(law, z1, a, params.smoothing_width)
-    alpha = ref_rate - k1 * phi  # eq. (11)
+    if not _batch_shaped(z1, (rates, ref_rate, ref_accel, inertia, drag)):
+        alpha = ref_rate - k1 * phi  # eq. (11)
+        z2 = rates - alpha  # eq. (10)
+        alpha_dot = ref_accel - k1 * dphi * (rates - ref_rate)
+        v = -z1 - k2 * (z2 if law == "cbsc" else sig(z2, a))
+        f = lumped_dynamics(rates, inertia, drag, rotor_inertia, residual_rotor_speed)
+        return inertia * (-f + alpha_dot + v), z1, z2  # eq. (14)
+    # The same formulas, in place on temporaries of z1's shape (the batch's).
+    t = np.multiply(phi, k1)
+    alpha = np.subtract(ref_rate, t, out=t)  # eq. (11)
     z2 = rates - alpha  # eq. (10)
-    alpha_dot = ref_accel - k1 * dphi * (rates - ref_rate)
-    v = -z1 - k2 * (z2 if law == "cbsc" else sig(z2, a))
+    alpha_dot = np.multiply(dphi, k1, out=dphi)
+    alpha_dot *= np.subtract(rates, ref_rate, out=t)
+    np.subtract(ref_accel, alpha_dot, out=alpha_dot)
+    k2s = np.multiply(z2 if law == "cbsc" else sig(z2, a), k2, out=t)
+    v = np.negative(z1)
+    v -= k2s
     f = lumped_dynamics(rates, inertia, drag, rotor_inertia, residual_rotor_speed)
-    u = inertia * (-f + alpha_dot + v)  # eq. (14)
+    if f.shape != z1.shape:
+        return inertia * (-f + alpha_dot + v), z1, z2
+    u = np.negative(f, out=f)
+    u += alpha_dot
+    u += v
+    u *= inertia  # eq. (14)
     return u, z1, z2
+
+
+def _batch_shaped(z: np.ndarray, others: tuple) -> bool:
+    """True when z is an array of the full broadcast shape: each of `others` has z's shape, its last
+    axis only, or none (the in-place forms of `law_torque` apply)."""
+    if not isinstance(z, np.ndarray) or z.ndim == 0:
+        return False
+    shape = z.shape
+    return all(np.shape(v) in (shape, shape[-1:], ()) for v in others)
 
 
 class BacksteppingLaw:

@@ -94,15 +94,27 @@ def lumped_dynamics(
     inertia = np.asarray(inertia, dtype=float)
     p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
     jx, jy, jz = inertia[..., 0], inertia[..., 1], inertia[..., 2]
-    if signed_drag:
-        d = drag * rates * np.abs(rates)
-    else:
-        d = drag * rates * rates
+    d = np.multiply(drag, rates)
+    d *= np.abs(rates) if signed_drag else rates  # k·ω|ω| or k·ω²
     jr_or = np.asarray(rotor_inertia) * np.asarray(residual_rotor_speed)
-    out = np.empty(np.broadcast_shapes(rates.shape, np.shape(inertia)), dtype=float)
-    out[..., 0] = (q * r * (jy - jz) - d[..., 0] - jr_or * q) / jx
-    out[..., 1] = (p * r * (jz - jx) - d[..., 1] + jr_or * p) / jy
-    out[..., 2] = (p * q * (jx - jy) - d[..., 2]) / jz
+    shape = rates.shape if inertia.shape == rates.shape[-1:] else np.broadcast_shapes(rates.shape, inertia.shape)
+    out = np.empty(shape, dtype=float)
+    # out[..., i] = (the printed formula), evaluated in place, in its order: ((a·b)·c − d) ∓ e, then / J
+    o0, o1, o2 = out[..., 0], out[..., 1], out[..., 2]
+    np.multiply(q, r, out=o0)
+    o0 *= jy - jz
+    o0 -= d[..., 0]
+    o0 -= jr_or * q
+    o0 /= jx
+    np.multiply(p, r, out=o1)
+    o1 *= jz - jx
+    o1 -= d[..., 1]
+    o1 += jr_or * p
+    o1 /= jy
+    np.multiply(p, q, out=o2)
+    o2 *= jx - jy
+    o2 -= d[..., 2]
+    o2 /= jz
     return out
 
 

@@ -54,26 +54,34 @@ class MetricsAccumulator:
         """Add the sample at index k (time k·dt unless t, relative to the start, is given).
 
         saturated: optional (...,) bool, True when the allocation gave up part of the demand.
+        (Updated in place, one pass per quantity: the same values as the formulas of the module
+        docstring; a non-finite |z1|, |u| or |Δu|/dt counts as +inf.)
         """
         if saturated is not None:
             s = np.asarray(saturated, dtype=bool)
-            self.sat_run = np.where(s, self.sat_run + 1, 0)
-            self.sat_max = np.maximum(self.sat_max, self.sat_run)
-            self.sat_count = self.sat_count + s
+            self.sat_run += 1
+            self.sat_run *= s  # the current stretch: +1 where saturated, else 0
+            np.maximum(self.sat_max, self.sat_run, out=self.sat_max)
+            self.sat_count += s
         t = self.k * self.dt if t is None else t
-        bad = ~np.isfinite(z1).all(axis=-1) | ~np.isfinite(u).all(axis=-1)
-        self.diverged |= bad
-        az = np.where(np.isfinite(z1), np.abs(z1), np.inf)
-        au = np.where(np.isfinite(u), np.abs(u), np.inf)
-        self.last_out = np.where(az > self.tol, self.k, self.last_out)
-        self.iae = self.iae + az * self.dt
-        self.u_peak = np.maximum(self.u_peak, au)
+        az = _abs_inf(z1)
+        au = _abs_inf(u)
+        # a run with any non-finite z1 or u component has diverged
+        if not (az.max(initial=0.0) < np.inf and au.max(initial=0.0) < np.inf):
+            self.diverged |= (az == np.inf).any(axis=-1) | (au == np.inf).any(axis=-1)
+        np.copyto(self.last_out, self.k, where=az > self.tol)
+        self.iae += az * self.dt
+        np.maximum(self.u_peak, au, out=self.u_peak)
         if self._u_prev is not None:
-            du = np.abs(u - self._u_prev) / self.dt
-            self.du_peak = np.maximum(self.du_peak, np.where(np.isfinite(du), du, np.inf))
-        self._u_prev = np.array(u, dtype=float)
+            du = np.subtract(u, self._u_prev)
+            np.abs(du, out=du)
+            du /= self.dt
+            np.maximum(self.du_peak, _abs_inf(du, out=du), out=self.du_peak)
+            np.copyto(self._u_prev, u)
+        else:
+            self._u_prev = np.array(u, dtype=float)
         if t >= self.tail_start - 1e-12:
-            self.final_error = np.maximum(self.final_error, az)
+            np.maximum(self.final_error, az, out=self.final_error)
         self.k += 1
 
     def settle_time(self) -> np.ndarray:
@@ -90,10 +98,10 @@ class MetricsAccumulator:
         """All metrics as arrays of the accumulator's shape."""
         return {
             "settle_time_s": self.settle_time(),
-            "iae": self.iae,
-            "u_peak": self.u_peak,
-            "du_peak": self.du_peak,
-            "final_error": self.final_error,
+            "iae": self.iae.copy(),
+            "u_peak": self.u_peak.copy(),
+            "du_peak": self.du_peak.copy(),
+            "final_error": self.final_error.copy(),
         }
 
     def as_json(self) -> dict[str, dict[str, float | None]]:
@@ -106,6 +114,17 @@ class MetricsAccumulator:
                 v = float(res[name][..., i])
                 out[ch][name] = None if not np.isfinite(v) else v
         return out
+
+
+def _abs_inf(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """|x| as a new float array (or in `out`), NaN → +inf (±inf → +inf already)."""
+    a = np.abs(np.asarray(x, dtype=float), out=out) if out is not None else np.abs(np.asarray(x, dtype=float))
+    a = np.asarray(a)
+    if np.isnan(a.max(initial=0.0)):
+        if a.ndim == 0:
+            return np.asarray(np.inf)
+        np.copyto(a, np.inf, where=np.isnan(a))
+    return a
 
 
 def metrics_from_arrays(t: np.ndarray, z1: np.ndarray, u: np.ndarray, dt: float,

@@ -11,7 +11,7 @@ runs; there is no Python loop over runs.
     config.py      the study's strict YAML configuration (MonteCarloConfig, Dist, DRAW_SPECS)
     draws.py       the draws of each batch (seeded by batch and parameter), counter-based noise
     simulation.py  the batched closed loop, one small object per optional stage; `simulate`
-    study.py       run_task, the process pool, assemble, Study, the progress bar
+    study.py       run_task, the local engine (work units, process pool), assemble, Study, the progress bar
     report.py      results.npz / .csv, summary.json / .md, plots
     cli.py         `attctl montecarlo` (also `python -m sitl.montecarlo`)
 
@@ -29,11 +29,21 @@ from sitl.montecarlo.config import DEFAULT_CONFIG, DRAW_SPECS, VECTOR_DRAWS, Dis
 from sitl.montecarlo.draws import CounterNoise, Draws, batch_rng, draw_all, draw_batch, n_batches
 from sitl.montecarlo.report import plot_study, summarise, summary_markdown, write_results
 from sitl.montecarlo.simulation import RUN_METRICS, judge, simulate, simulate_group, work_units
-from sitl.montecarlo.study import Study, StudyProgress, assemble, run_study, run_task
+from sitl.montecarlo.study import (
+    Study,
+    StudyProgress,
+    assemble,
+    assemble_runs,
+    plan_units,
+    run_runs,
+    run_study,
+    run_task,
+)
 
 __all__ = [
     "DEFAULT_CONFIG", "DRAW_SPECS", "RUN_METRICS", "VECTOR_DRAWS", "CounterNoise", "Dist", "Draws",
-    "MonteCarloConfig", "Study", "StudyProgress", "assemble", "batch_rng", "draw_all", "draw_batch", "judge",
-    "load_study_config", "main", "n_batches", "plot_study", "run_study", "run_task", "simulate", "simulate_group",
-    "summarise", "summary_markdown", "work_units", "write_results",
+    "MonteCarloConfig", "Study", "StudyProgress", "assemble", "assemble_runs", "batch_rng", "draw_all",
+    "draw_batch", "judge", "load_study_config", "main", "n_batches", "plan_units", "plot_study", "run_runs",
+    "run_study", "run_task", "simulate", "simulate_group", "summarise", "summary_markdown", "work_units",
+    "write_results",
 ]

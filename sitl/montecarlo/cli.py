@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 from attctl.config import ConfigError, build, merge, parse_set, read_yaml
 from attctl.core.registry import LAW_NAMES
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
+from sitl.montecarlo.dask_engine import DaskEngineError, dask_available
 from sitl.montecarlo.report import plot_study, summarise, summary_markdown, write_results
 from sitl.montecarlo.study import run_study
 
@@ -25,7 +27,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="root seed (default: config)")
     p.add_argument("--out", default="montecarlo-out", help="output directory (default: montecarlo-out/)")
     p.add_argument("--workers", type=int, default=min(os.cpu_count() or 1, 8),
-                   help="worker processes (default: the CPU count, at most 8)")
+                   help="worker processes of the local pool or local Dask cluster (default: the CPU count, at most 8)")
+    p.add_argument("--engine", choices=("local", "dask"),
+                   help="local: the embedded process pool (default); dask: a Dask cluster (the one at --scheduler, "
+                        "else a local one of --workers processes); needs pip install 'attctl[dask]'")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the batches as Dask tasks on the scheduler at this address (implies --engine dask)")
     p.add_argument("--duration", type=float, help="horizon, s (default: config, 10)")
     p.add_argument("--batch-size", type=int, help="runs per batch (default: config, 2500)")
     p.add_argument("-c", "--config", help=f"study config YAML (default: embedded = {DEFAULT_CONFIG.name})")
@@ -34,6 +41,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", choices=("auto", "on", "off"), default="auto",
                    help="progress bar on stderr (auto: for studies of more than ~20 s)")
     return p
+
+
+def _engine(args: argparse.Namespace) -> str:
+    """'local' or 'dask' from --engine / --scheduler (ConfigError for a malformed address or a missing extra)."""
+    engine = args.engine or ("dask" if args.scheduler else "local")
+    if args.scheduler is not None:
+        if engine != "dask":
+            raise ConfigError("--scheduler: needs --engine dask (or no --engine)")
+        m = re.fullmatch(r"(tcp|tls)://(\[[0-9a-fA-F:]+\]|[^:/\s]+):(\d{1,5})", args.scheduler)
+        if m is None or not 0 < int(m.group(3)) < 65536:
+            raise ConfigError(f"--scheduler: {args.scheduler!r} is not an address like tcp://127.0.0.1:8786")
+    if engine == "dask" and not dask_available():
+        raise ConfigError("--engine dask / --scheduler: dask and distributed are not installed "
+                          "(pip install 'attctl[dask]')")
+    return engine
 
 
 def load_study_config(args: argparse.Namespace) -> MonteCarloConfig:
@@ -74,6 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if not 1 <= args.workers <= 64:
             raise ConfigError(f"--workers: {args.workers} out of range [1, 64]")
+        engine = _engine(args)
         cfg = load_study_config(args)
     except ConfigError as exc:
         print(f"attctl montecarlo: config error: {exc}", file=sys.stderr)
@@ -95,9 +118,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     work = cfg.runs * len(cfg.laws) * cfg.duration / min(cfg.draws.control_period.support_values())
     show = args.progress == "on" or (args.progress == "auto" and work > 2e7)
     try:
-        study = run_study(cfg, args.workers, progress=show)
+        if engine == "dask":
+            from sitl.montecarlo.dask_engine import run_study_dask
+
+            study = run_study_dask(cfg, args.scheduler, args.workers, progress=show)
+        else:
+            study = run_study(cfg, args.workers, progress=show)
     except KeyboardInterrupt:
         raise
+    except DaskEngineError as exc:
+        print(f"attctl montecarlo: {exc}", file=sys.stderr)
+        return 1
     except Exception as exc:  # a runtime failure: say what, exit 1
         print(f"attctl montecarlo: failed: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
@@ -111,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         files += plot_study(study, doc, out)
     print(md)
     print(f"{cfg.runs} runs × {len(cfg.laws)} laws in {study.wall_s:.1f} s wall "
-          f"({cfg.runs * len(cfg.laws) / study.wall_s:.0f} runs/s, {study.workers} worker(s))")
+          f"({cfg.runs * len(cfg.laws) / study.wall_s:.0f} runs/s, {study.workers} worker(s), {engine} engine)")
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 

@@ -106,6 +106,17 @@ _SIN = (-1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800)
 _COS = (-1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600)
 
 
+def noise_constants():
+    """For the compiled noise kernel (sitl/montecarlo/compiled.py): k ↦ (key increment of step k, the two
+    splitmix64 multipliers, the sin and cos Taylor coefficients as arrays)."""
+    sin_c, cos_c = np.array(_SIN), np.array(_COS)
+
+    def at(k: int) -> tuple[np.uint64, np.uint64, np.uint64, np.ndarray, np.ndarray]:
+        return np.uint64(((k + 1) * _GAMMA) & _MASK64), _M1, _M2, sin_c, cos_c
+
+    return at
+
+
 class CounterNoise:
     """Standard normal samples n(key, k) for per-run keys (B, 3) and step k: (B, 6) per step.
 

@@ -39,8 +39,9 @@ from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
 from attctl.core.registry import make_law
 from attctl.core.rotors import RotorLag
+from sitl.montecarlo.compiled import KERNELS
 from sitl.montecarlo.config import MonteCarloConfig
-from sitl.montecarlo.draws import CounterNoise, Draws
+from sitl.montecarlo.draws import CounterNoise, Draws, noise_constants
 from sitl.plant import PAPER_X0, PaperBatchStepper, PaperPlantParams
 
 RUN_METRICS = ("diverged", "sat_max_s", "sat_frac", "success")
@@ -86,11 +87,20 @@ class SensorNoise:
         self.sig_r = np.repeat(d.rate_noise_std[:, None], 3, axis=1)
         self.meas_a, self.meas_r = np.empty((d.n, 3)), np.empty((d.n, 3))
         self.z1_true = np.empty((d.n, 3))
+        if KERNELS is not None:
+            self.u, self.cos, self.sin = np.empty((d.n, 3)), np.empty((d.n, 3)), np.empty((d.n, 3))
+            self.consts = noise_constants()
 
     def measure(self, ang: np.ndarray, rates: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The measured angles and rates (B, 3) at step k (internal buffers): n·σ + x."""
-        r, cos, sin = self.noise.polar(k)
         ma, mr = self.meas_a, self.meas_r
+        if KERNELS is not None:  # the same arithmetic, compiled (the log stays numpy's)
+            inc, m1, m2, sin_c, cos_c = self.consts(k)
+            KERNELS.noise_pre(self.noise.keys, inc, m1, m2, sin_c, cos_c, self.u, self.cos, self.sin)
+            np.log(self.u, out=self.u)
+            KERNELS.noise_measure(self.u, self.cos, self.sin, self.sig_a, self.sig_r, ang, rates, ma, mr)
+            return ma, mr
+        r, cos, sin = self.noise.polar(k)
         np.multiply(r, cos, out=ma)
         ma *= self.sig_a
         ma += ang
@@ -169,6 +179,10 @@ class RotorLagStage:
     def torque(self) -> np.ndarray:
         """Step the lag towards `w_cmd`; the torques [u2, u3, u4] (B, 3), N·m, of the mean speeds
         (an internal buffer)."""
+        if KERNELS is not None:
+            KERNELS.lag_wrench(self.w, self.w_cmd, self.lag.e[:, 0], self.lag.frac[:, 0], self.c, self.arm_length,
+                               self.yaw_ratio, self.tq)
+            return self.tq
         w_mean = self.w_mean
         self.lag.step_into(self.w.T, self.w_cmd.T, w_mean.T)
         w_mean *= w_mean
@@ -205,20 +219,25 @@ class Allocation:
         self.t_a, self.t_b = np.empty(B), np.empty(B)
         self.tmp = np.empty((4, B))
         self.no_sat = np.zeros(B, dtype=bool)
+        self.cols = tuple(np.ascontiguousarray(v[:, 0]) for v in (self.t_base, self.m_roll, self.m_pitch, self.m_yaw))
 
     def apply(self, u_cmd: np.ndarray, rotors: RotorLagStage | None) -> tuple[np.ndarray, np.ndarray]:
         """Torque demand (B, 3), N·m → (torque applied to the plant (B, 3), N·m; saturated (B,))."""
         T, tmp, t_a, t_b = self.T, self.tmp, self.t_a, self.t_b
-        # T_i = M⁻¹[i, 0] u1 + M⁻¹[i, 1] u2 + M⁻¹[i, 2] u3 + M⁻¹[i, 3] u4, in this order
-        np.add(self.t_base, np.multiply(u_cmd[:, 0], self.m_roll, out=tmp), out=T)
-        T += np.multiply(u_cmd[:, 1], self.m_pitch, out=tmp)
-        T += np.multiply(u_cmd[:, 2], self.m_yaw, out=tmp)
-        np.minimum(np.minimum(T[0], T[1], out=t_a), np.minimum(T[2], T[3], out=t_b), out=t_a)
-        inside = t_a >= self.t_lo_in
-        np.maximum(np.maximum(T[0], T[1], out=t_a), np.maximum(T[2], T[3], out=t_b), out=t_a)
-        inside &= t_a <= self.t_hi_in
-        if rotors is not None:
-            np.sqrt(np.divide(T, self.mixer.c, out=rotors.w_cmd), out=rotors.w_cmd)
+        if KERNELS is not None:  # the same arithmetic, compiled
+            inside = KERNELS.alloc_inside(u_cmd, *self.cols, self.t_lo_in, self.t_hi_in, self.mixer.c, T,
+                                          rotors.w_cmd if rotors is not None else T, rotors is not None)
+        else:
+            # T_i = M⁻¹[i, 0] u1 + M⁻¹[i, 1] u2 + M⁻¹[i, 2] u3 + M⁻¹[i, 3] u4, in this order
+            np.add(self.t_base, np.multiply(u_cmd[:, 0], self.m_roll, out=tmp), out=T)
+            T += np.multiply(u_cmd[:, 1], self.m_pitch, out=tmp)
+            T += np.multiply(u_cmd[:, 2], self.m_yaw, out=tmp)
+            np.minimum(np.minimum(T[0], T[1], out=t_a), np.minimum(T[2], T[3], out=t_b), out=t_a)
+            inside = t_a >= self.t_lo_in
+            np.maximum(np.maximum(T[0], T[1], out=t_a), np.maximum(T[2], T[3], out=t_b), out=t_a)
+            inside &= t_a <= self.t_hi_in
+            if rotors is not None:
+                np.sqrt(np.divide(T, self.mixer.c, out=rotors.w_cmd), out=rotors.w_cmd)
         tq, sat = u_cmd, self.no_sat
         if not inside.all():
             idx = np.flatnonzero(~inside)
@@ -271,6 +290,47 @@ class DivergenceGuard:
             rates_new[self.frozen] = rates[self.frozen]
 
 
+class PlantStage:
+    """The true plant: `sitl.plant.PaperBatchStepper` (or its compiled twin), state double-buffered."""
+
+    def __init__(self, params: PaperPlantParams, n: int) -> None:
+        self.stepper = PaperBatchStepper(params, n)
+        self.cross = np.ascontiguousarray(np.stack(self.stepper.cross, axis=1))
+
+    def step(self, ang: np.ndarray, rates: np.ndarray, tq: np.ndarray, dt: float, substeps: int,
+             ang_out: np.ndarray, rates_out: np.ndarray) -> None:
+        """(ang, rates) advanced by dt (s) under the torque tq (B, 3), N·m, into (ang_out, rates_out)."""
+        st = self.stepper
+        if KERNELS is not None:
+            KERNELS.paper_rk4(ang, rates, np.ascontiguousarray(tq), st.J, st.drag, self.cross, st.jr_or, st.signed,
+                              dt, substeps, ang_out, rates_out)
+        else:
+            st.step(ang, rates, tq, dt, substeps, ang_out, rates_out)
+
+
+class MetricsStage:
+    """`attctl.core.metrics.MetricsAccumulator` over the batch (or its update compiled, on its arrays)."""
+
+    def __init__(self, dt: float, duration: float, n: int, tol: float) -> None:
+        self.acc = MetricsAccumulator(dt, duration, (n, 3), tol=tol)
+        self.no_sat = np.zeros(n, dtype=bool)
+
+    def update(self, z1: np.ndarray, u: np.ndarray, sat: np.ndarray | None) -> None:
+        """One sample: the true z1 (B, 3) rad, the commanded torque u (B, 3) N·m, saturated (B,) or None."""
+        a = self.acc
+        if KERNELS is None:
+            a.update(z1, u, saturated=sat)
+            return
+        first = a._u_prev is None
+        if first:
+            a._u_prev = np.empty(u.shape)
+        tail = a.k * a.dt >= a.tail_start - 1e-12
+        KERNELS.metrics_update(np.ascontiguousarray(z1), np.ascontiguousarray(u), a._u_prev, first, a.k, a.dt,
+                               float(a.tol), tail, self.no_sat if sat is None else sat, a.last_out, a.iae, a.u_peak,
+                               a.du_peak, a.final_error, a.diverged, a.sat_run, a.sat_max, a.sat_count)
+        a.k += 1
+
+
 # ---------------------------------------------------------------------------
 # One group (one control period), all runs of a batch, the success judgement
 # ---------------------------------------------------------------------------
@@ -305,20 +365,21 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
     delay = DelayLine(p.delay, d.delay_periods) if p.delay else None
     alloc = Allocation(cfg, af, d, p.varying_limits) if p.eq4 else None
     rotors = RotorLagStage(d.rotor_lag_tau, dt, alloc.mixer, af.hover_thrust) if alloc is not None and p.lag else None
-    plant = PaperBatchStepper(true_plant(af, d), B)
+    plant = PlantStage(true_plant(af, d), B)
+    metrics = MetricsStage(dt, cfg.duration, B, cfg.spec.settle_tol)
     x = initial_state(d)
     # the state, double-buffered: (angles, rates) now and after the step, each (B, 3) C-contiguous
     ang, rates = np.ascontiguousarray(x[:, :3]), np.ascontiguousarray(x[:, 3:])
     ang_next, rates_next = np.empty_like(ang), np.empty_like(rates)
     guard = DivergenceGuard(B, cfg.max_rate)
-    acc = MetricsAccumulator(dt, cfg.duration, (B, 3), tol=cfg.spec.settle_tol)
+    acc = metrics.acc
     substeps = cfg.plant_substeps
     with np.errstate(all="ignore"):
         for k in range(n):
             u, z1_true = control.step(k, ang, rates)
             u_cmd = delay.push(k, u) if delay is not None else u
             tq, sat = alloc.apply(u_cmd, rotors) if alloc is not None else (u_cmd, None)
-            acc.update(guard.mask(z1_true), u, saturated=sat)
+            metrics.update(guard.mask(z1_true), u, sat)
             plant.step(ang, rates, tq, dt, substeps, ang_next, rates_next)
             guard.check(ang, rates, ang_next, rates_next)
             ang, ang_next, rates, rates_next = ang_next, ang, rates_next, rates

@@ -275,3 +275,56 @@ def test_bad_config_file_exit_2_naming_the_key(tmp_path, capsys):
     assert "draws.inertia_scale.bogus" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="spec.settle_within"):
         build(MonteCarloConfig, {"duration": 2.0})
+
+
+def _every_stage(**over) -> MonteCarloConfig:
+    """Mixed periods, delays, noise, lag, per-run rotor limits that saturate, and a rate limit some runs
+    cross (frozen as diverged): every stage and both allocation paths."""
+    return small(runs=12, batch_size=5, duration=0.4, laws=["cbsc", "sftbsc", "nftbsc", "snftbsc"], max_rate=1.2,
+                 spec={"settle_within": 0.2},
+                 draws={"control_period": {"kind": "choice", "values": [0.001, 0.002], "weights": []},
+                        "delay_periods": {"kind": "choice", "values": [0, 1, 2], "weights": []},
+                        "rotor_speed_max": {"kind": "uniform", "low": 210.0, "high": 300.0}}, **over)
+
+
+def test_local_engine_units_equal_the_per_batch_tasks():
+    # the local engine regroups runs across batches (plan_units / run_runs); a distributed engine maps
+    # run_task over (law, batch) and assembles: the same bits
+    cfg = _every_stage()
+    draws = mc.draw_all(cfg)
+    for workers in (1, 3):
+        units = mc.plan_units(cfg, draws, workers)
+        assert sorted(int(r) for law, runs in units if law == "nftbsc" for r in runs) == list(range(cfg.runs))
+    local = mc.run_study(cfg, workers=1)
+    per_batch, _ = mc.assemble(cfg, [mc.run_task(cfg, law, b) for law in cfg.laws for b in range(mc.n_batches(cfg))])
+    n_div = 0
+    for law in cfg.laws:
+        assert_same(local.results[law], per_batch[law])
+        n_div += int(local.results[law]["diverged"].sum())
+    assert 0 < n_div < cfg.runs * len(cfg.laws)
+
+
+def test_compiled_kernels_give_the_numpy_bits(tmp_path):
+    pytest.importorskip("numba")
+    from sitl.montecarlo.compiled import KERNEL_ENV, KERNELS
+
+    if KERNELS is None:
+        pytest.skip(f"compiled kernels switched off ({KERNEL_ENV})")
+    cfg = _every_stage()
+    compiled = mc.run_study(cfg, workers=1)
+    out = tmp_path / "numpy.npz"
+    script = ("import sys, numpy as np\n"
+              "from attctl.config import build\n"
+              "from sitl import montecarlo as mc\n"
+              "from sitl.montecarlo.compiled import KERNELS\n"
+              "assert KERNELS is None\n"
+              "cfg = build(mc.MonteCarloConfig, eval(sys.argv[1]))\n"
+              "st = mc.run_study(cfg, workers=1)\n"
+              "np.savez(sys.argv[2], **{f'{l}|{k}': v for l, r in st.results.items() for k, v in r.items()})\n")
+    env = {**os.environ, KERNEL_ENV: "numpy"}
+    subprocess.run([sys.executable, "-c", script, repr(_data(cfg)), str(out)], check=True, env=env, cwd=ROOT,
+                   timeout=300)
+    with np.load(out) as ref:
+        for law, res in compiled.results.items():
+            assert_same(res, {k.split("|", 1)[1]: ref[k] for k in ref.files if k.startswith(law + "|")})
+        assert any(ref[f"{law}|sat_frac"].max() > 0 for law in cfg.laws)  # the saturated path ran

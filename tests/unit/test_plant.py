@@ -196,3 +196,30 @@ def test_rotor_torques_by_eq4_forward_are_pure_axes() -> None:
     assert tq[0] > 0 and abs(tq[1]) < 1e-15 and abs(tq[2]) < 1e-15
     _, tq = m.forward(np.array([0.5, 0.625, 0.5, 0.625]) * 400.0)
     assert tq[2] > 0 and abs(tq[0]) < 1e-15 and abs(tq[1]) < 1e-15
+
+
+@pytest.mark.parametrize("signed", [False, True])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_batch_stepper_equals_paper_step_bit_for_bit(signed: bool, substeps: int) -> None:
+    """PaperBatchStepper (in place, hoisted constants, the Monte Carlo plant) = paper_step, same bits."""
+    from sitl.plant import PaperBatchStepper
+
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 9):
+        params = PaperPlantParams(rng.uniform(0.005, 0.02, (n, 3)), rng.uniform(0.0, 1e-4, (n, 3)),
+                                  rng.uniform(4e-5, 8e-5, n), rng.uniform(0.0, 20.0, n), signed_drag=signed)
+        x = np.concatenate([rng.normal(0, 0.5, (n, 3)), rng.normal(0, 3.0, (n, 3))], axis=1)
+        stepper = PaperBatchStepper(params, n)
+        ang, rates = np.ascontiguousarray(x[:, :3]), np.ascontiguousarray(x[:, 3:])
+        ang_out, rates_out = np.empty_like(ang), np.empty_like(rates)
+        for k in range(40):
+            u = rng.normal(0.0, 0.05, (n, 3))
+            if k == 2:
+                u[0] = -0.0  # (u + 0)/J: −0 becomes +0, as in paper_rhs
+            x = paper_step(x, u, params, 0.002, substeps)
+            if k % 2:
+                stepper.step(ang, rates, u, 0.002, substeps)  # in place
+            else:
+                stepper.step(ang, rates, u, 0.002, substeps, ang_out, rates_out)
+                ang, ang_out, rates, rates_out = ang_out, ang, rates_out, rates
+            assert np.array_equal(x[:, :3], ang) and np.array_equal(x[:, 3:], rates), (n, k)

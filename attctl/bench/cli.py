@@ -14,6 +14,9 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                           timed on shorter runs (cost is linear in the number of steps), a number;
 - montecarlo_runs_per_s   sitl.montecarlo.run_study on one worker (NFTBSC, default draws), as runs of the
                           study's 10 s horizon per second; null when sitl.montecarlo is not there;
+- montecarlo_paired_runs_per_law_per_min   the paired study of `attctl montecarlo --runs N` (three laws,
+                          default draws and batch size, local engine on the CPU count of workers), as 10-s runs
+                          per law per minute; null when sitl.montecarlo is not there;
 - lockstep         daemon + SITL over UDP on loopback, lockstep at sim.speed=max, 1 kHz control:
                    ticks per wall second and × real time (state-record rows per wall second / 1000);
 - realtime         the daemon's own fixed-rate loop at 250 / 500 / 1000 Hz against the SITL in real-time
@@ -46,6 +49,7 @@ from attctl.bench.measure import LAWS, RATES, timer_overhead_us
 from attctl.bench.micro import (
     daemon_tick_figure,
     micro_figures,
+    montecarlo_paired_per_law_per_min,
     montecarlo_runs_per_s,
     offline_runs_per_s,
     telemetry_us_per_tick,
@@ -56,10 +60,11 @@ from attctl.bench.report import render_table
 # real-time s per rate, telemetry samples)
 PROFILES = {
     "quick": {"micro": 3000, "offline_reps": 3, "offline_s": 0.5, "lockstep_runs": 1, "lockstep_s": 5.0,
-              "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0},
+              "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0,
+              "mc_paired_runs": 300, "mc_paired_s": 3.0},
     "full": {"micro": 30000, "offline_reps": 5, "offline_s": 2.0, "lockstep_runs": 3, "lockstep_s": 10.0,
              "realtime_s": 20.0, "telemetry": 20000, "daemon_ticks": 10000, "mc_runs": 2500,
-             "mc_s": 10.0},
+             "mc_s": 10.0, "mc_paired_runs": 3000, "mc_paired_s": 10.0},
 }
 
 
@@ -105,6 +110,9 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
     mc, mc_note = attempt("Monte Carlo", lambda: montecarlo_runs_per_s(prof["mc_runs"], prof["mc_s"])) or (
         None, "failed (see errors)")
     meta["montecarlo"] = mc_note
+    mcp, mcp_note = attempt("Monte Carlo paired study", lambda: montecarlo_paired_per_law_per_min(
+        prof["mc_paired_runs"], prof["mc_paired_s"], os.cpu_count() or 1)) or (None, "failed (see errors)")
+    meta["montecarlo_paired"] = mcp_note
 
     lockstep = None
     realtime: dict[str, Any] = {str(r): None for r in RATES}
@@ -132,6 +140,7 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         "telemetry_us_per_tick": tel_us,
         "offline_runs_per_s": offline,
         "montecarlo_runs_per_s": mc,
+        "montecarlo_paired_runs_per_law_per_min": mcp,
         "baseline": baseline,
         "meta": meta,
     }

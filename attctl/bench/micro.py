@@ -197,6 +197,23 @@ def montecarlo_runs_per_s(runs: int, duration: float) -> tuple[float | None, str
                                              f"1 worker, {wall:.1f} s wall; as 10-s runs per second")
 
 
+def montecarlo_paired_per_law_per_min(runs: int, duration: float, workers: int) -> tuple[float | None, str]:
+    """The paired study as `attctl montecarlo --runs N` runs it (the paper's three laws, default draws and
+    batch size, the local engine on `workers` processes): runs per law per minute of the study's 10 s
+    horizon (cost is linear in the horizon), or None with the reason when sitl.montecarlo is not there."""
+    try:
+        from attctl.config import build
+        from sitl.montecarlo.config import MonteCarloConfig
+        from sitl.montecarlo.study import run_study
+    except ImportError as exc:
+        return None, f"sitl.montecarlo not available ({exc})"
+    cfg = build(MonteCarloConfig, {"runs": runs, "duration": duration, "spec": {"settle_within": min(3.0, duration)}})
+    study = run_study(cfg, workers)
+    rate = runs * (duration / 10.0) / study.wall_s * 60.0
+    return rate, (f"run_study: {runs} runs x {duration:g} s x {len(cfg.laws)} laws (paired), default draws, "
+                  f"{study.workers} worker(s), {study.wall_s:.1f} s wall; as 10-s runs per law per minute")
+
+
 def telemetry_us_per_tick(samples: int) -> tuple[float | None, dict[str, Any]]:
     """Median µs of Telemetry.publish_state per call, listening on an OS-chosen loopback port (every call
     published)."""

@@ -46,6 +46,9 @@ def render_table(doc: dict) -> str:
     mc = doc.get("montecarlo_runs_per_s")
     out.append(f"offline paper runs/s (1 law, 10 s @ 1 ms): {'—' if off is None else f'{off:.2f}'}")
     out.append(f"Monte Carlo runs/s: {'—' if mc is None else f'{mc:.2f}'}  ({meta.get('montecarlo', '')})")
+    mcp = doc.get("montecarlo_paired_runs_per_law_per_min")
+    out.append(f"Monte Carlo paired study, runs per law per minute: {'—' if mcp is None else f'{mcp:,.0f}'}  "
+               f"({meta.get('montecarlo_paired', '')})")
     ls = doc.get("lockstep")
     if ls:
         out.append(f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "

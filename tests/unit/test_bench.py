@@ -19,7 +19,7 @@ from attctl.bench.closed_loop import STOP_MARK, daemon_stats, server_available
 ROOT = Path(__file__).resolve().parents[2]
 SPREAD_KEYS = {"median", "p99", "max"}
 TOP_KEYS = {"law_step_us", "allocation_us", "tick_us", "lockstep", "realtime", "telemetry_us_per_tick",
-            "offline_runs_per_s", "montecarlo_runs_per_s", "baseline"}
+            "offline_runs_per_s", "montecarlo_runs_per_s", "montecarlo_paired_runs_per_law_per_min", "baseline"}
 
 
 def _finite(x) -> bool:
@@ -51,7 +51,8 @@ def test_daemon_stats_line_is_parsed() -> None:
 def test_table_renders_missing_figures() -> None:
     doc = {"law_step_us": {law: None for law in measure.LAWS}, "allocation_us": None, "tick_us": None,
            "lockstep": None, "realtime": {"250": None, "500": None, "1000": None}, "telemetry_us_per_tick": None,
-           "offline_runs_per_s": None, "montecarlo_runs_per_s": None, "baseline": {},
+           "offline_runs_per_s": None, "montecarlo_runs_per_s": None,
+           "montecarlo_paired_runs_per_law_per_min": None, "baseline": {},
            "meta": {"quick": True, "errors": ["closed loop: sitl/server.py is not there"]}}
     text = report.render_table(doc)
     assert "law step NFTBSC" in text and "1000 Hz" in text
@@ -88,13 +89,16 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
     assert _finite(doc["telemetry_us_per_tick"]) and doc["telemetry_us_per_tick"] > 0
     assert _finite(doc["offline_runs_per_s"]) and doc["offline_runs_per_s"] > 0
     mc = doc["montecarlo_runs_per_s"]
+    mcp = doc["montecarlo_paired_runs_per_law_per_min"]
     assert mc is None or (_finite(mc) and mc > 0)
+    assert mcp is None or (_finite(mcp) and mcp > 0)
     try:
         import sitl.montecarlo  # noqa: F401
     except ImportError:
         pass
     else:
         assert mc is not None, doc["meta"]["montecarlo"]
+        assert mcp is not None, doc["meta"]["montecarlo_paired"]
 
     assert set(doc["realtime"]) == {"250", "500", "1000"}
     if not closed_loop:

@@ -197,12 +197,103 @@ def _build() -> Any:
             tq[i, 1] = (t2 - t0) * arm
             tq[i, 2] = (((t1 - t0) - t2) + t3) * yaw
 
+    # --- the paper's laws (attctl.core.laws.law_torque / shaping / sig, the same operations) -----------
+
+    pi, tau = np.pi, 2.0 * np.pi
+
+    @jit
+    def _wrap(x):
+        # attctl.core.angles.wrap_angle: (x + π) mod 2π − π (numpy's float mod), −π → π
+        y = x + pi
+        if not (y >= 0.0 and y < tau):
+            y = y % tau  # Python's float mod = numpy's: fmod, then + 2π when negative, +0 for 0
+        y -= pi
+        return pi if y == -pi else y
+
+    @jit
+    def _sign(z):
+        if z > 0.0:
+            return 1.0
+        if z < 0.0:
+            return -1.0
+        return 0.0 if z == 0.0 else z  # NaN stays NaN (np.sign)
+
+    @jit
+    def law_pre(ang, ref, width, floor, nftbsc, z1, absz, x_or_m, neg_x):
+        """z1 = wrap(ξ − ξ_d), |z1|; NFTBSC: x = (z1/l)² and −x; SFTBSC: max(|z1|, floor)."""
+        for i in range(ang.shape[0]):
+            for j in range(3):
+                z = _wrap(ang[i, j] - ref[j])
+                z1[i, j] = z
+                a = abs(z)
+                absz[i, j] = a
+                if nftbsc:
+                    x = z / width
+                    x = x * x
+                    x_or_m[i, j] = x
+                    neg_x[i, j] = -x
+                else:
+                    x_or_m[i, j] = a if not a < floor else floor  # np.maximum (NaN propagates)
+
+    @jit
+    def law_safe(absz, safe):
+        """|z| where z ≠ 0, else 1 (NFTBSC's φ′ base)."""
+        for i in range(absz.shape[0]):
+            for j in range(3):
+                safe[i, j] = absz[i, j] if absz[i, j] > 0.0 else 1.0
+
+    @jit
+    def law_mid(law, z1, absz, pa, pw, x, gate_m1, ex, rates, rr, a, k1, z2, abs_z2, dphi_out):
+        """φ, φ′ (law 0 = CBSC: z, 1; law 1 = SFTBSC from pa = |z|^a, pw = max(|z|, floor)^(a−1);
+        law 2 = NFTBSC from pa, pw = safe^(a−1), x, expm1(−x), exp(−x)), then α, z2 = ω − α, |z2|, φ′."""
+        for i in range(z1.shape[0]):
+            for j in range(3):
+                z = z1[i, j]
+                if law == 0:
+                    phi, dphi = z, 1.0
+                elif law == 1:
+                    phi = pa[i, j] * _sign(z)
+                    dphi = pw[i, j] * a
+                else:
+                    gate = -gate_m1[i, j]
+                    phi = (_sign(z) * pa[i, j]) * gate
+                    xv = x[i, j]
+                    xe = xv * ex[i, j] if abs(xv) < np.inf else 0.0
+                    dphi = pw[i, j] * (gate * a + xe * 2.0)
+                    if not (absz[i, j] > 0.0 and abs(dphi) < np.inf):
+                        dphi = 0.0
+                alpha = rr[j] - phi * k1
+                w = rates[i, j] - alpha
+                z2[i, j] = w
+                abs_z2[i, j] = abs(w)
+                dphi_out[i, j] = dphi
+
+    @jit
+    def law_post(linear_v, z1, z2, pz2, dphi, rates, rr, racc, k1, k2, J, drag, jr_or, u):
+        """α̇, v = −z1 − k2 ψ(z2) (ψ = z2 for CBSC, else pz2 = |z2|^a signed), f_ξ (nominal model), u (eq. 14)."""
+        jx, jy, jz = J[0], J[1], J[2]
+        cx, cy, cz = jy - jz, jz - jx, jx - jy
+        for i in range(z1.shape[0]):
+            p, q, r = rates[i, 0], rates[i, 1], rates[i, 2]
+            d0, d1, d2 = (drag[0] * p) * p, (drag[1] * q) * q, (drag[2] * r) * r
+            f0 = (((q * r) * cx - d0) - jr_or * q) / jx
+            f1 = (((p * r) * cy - d1) + jr_or * p) / jy
+            f2 = ((p * q) * cz - d2) / jz
+            for j in range(3):
+                ad = racc[j] - (dphi[i, j] * k1) * (rates[i, j] - rr[j])
+                w = z2[i, j]
+                psi = w if linear_v else pz2[i, j] * _sign(w)
+                v = -z1[i, j] - psi * k2
+                f = f0 if j == 0 else (f1 if j == 1 else f2)
+                u[i, j] = ((-f + ad) + v) * J[j]
+
     class Kernels:
         pass
 
     k = Kernels()
     k.paper_rk4, k.noise_pre, k.noise_measure = paper_rk4, noise_pre, noise_measure
     k.metrics_update, k.alloc_inside, k.lag_wrench = metrics_update, alloc_inside, lag_wrench
+    k.law_pre, k.law_safe, k.law_mid, k.law_post = law_pre, law_safe, law_mid, law_post
     return k
 
 

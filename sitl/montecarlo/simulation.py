@@ -33,7 +33,7 @@ import numpy as np
 
 from attctl.core.allocation import Mixer, wrench
 from attctl.core.angles import wrap_angle
-from attctl.core.laws import AttitudeState, Reference
+from attctl.core.laws import PAPER_LAWS, SFTBSC_Z_FLOOR, AttitudeState, BacksteppingLaw, LawOutput, Reference
 from attctl.core.metrics import MetricsAccumulator
 from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
@@ -116,14 +116,53 @@ class SensorNoise:
         return self.z1_true
 
 
+class CompiledPaperLaw:
+    """A paper law from `make_law` (array form) stepped by the compiled kernels: its parameters and
+    nominal model, `law_torque`'s operations, numpy's pow / exp / expm1. Outputs are internal buffers."""
+
+    def __init__(self, law: BacksteppingLaw, n: int) -> None:
+        p, af = law.params, law.airframe
+        self.kind = PAPER_LAWS.index(law.name)  # 0 cbsc, 1 sftbsc, 2 nftbsc
+        self.a, self.k1, self.k2, self.width = p.a, float(p.k1), float(p.k2), float(p.smoothing_width)
+        self.J, self.drag = np.asarray(af.inertia_array, dtype=float), np.asarray(af.drag_array, dtype=float)
+        self.jr_or = float(np.asarray(af.rotor_inertia) * np.asarray(af.residual_rotor_speed))
+        (self.z1, self.absz, self.xm, self.negx, self.pa, self.pw, self.gm1, self.ex, self.safe, self.z2,
+         self.az2, self.pz2, self.dphi, self.u) = (np.empty((n, 3)) for _ in range(14))
+
+    def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
+        """`BacksteppingLaw.step` (same bits)."""
+        K, kind, a = KERNELS, self.kind, self.a
+        ang, rates = state
+        rr, racc = ref.rate, ref.accel
+        K.law_pre(ang, ref.angle, self.width, SFTBSC_Z_FLOOR, kind == 2, self.z1, self.absz, self.xm, self.negx)
+        if kind == 2:
+            np.expm1(self.negx, out=self.gm1)
+            np.exp(self.negx, out=self.ex)
+            np.power(self.absz, a, out=self.pa)
+            K.law_safe(self.absz, self.safe)
+            np.power(self.safe, a - 1.0, out=self.pw)
+        elif kind == 1:
+            np.power(self.absz, a, out=self.pa)
+            np.power(self.xm, a - 1.0, out=self.pw)
+        K.law_mid(kind, self.z1, self.absz, self.pa, self.pw, self.xm, self.gm1, self.ex, rates, rr, a, self.k1,
+                  self.z2, self.az2, self.dphi)
+        if kind != 0:
+            np.power(self.az2, a, out=self.pz2)
+        K.law_post(kind == 0, self.z1, self.z2, self.pz2, self.dphi, rates, rr, racc, self.k1, self.k2, self.J,
+                   self.drag, self.jr_or, self.u)
+        return LawOutput(self.u, self.z1, self.z2)
+
+
 class LawStage:
     """The law (array form, `attctl.core.registry.make_law`; one instance per group, so a law with an
     observer keeps one state per run) on the measured state with the NOMINAL model (what the law knows)
     along the section IV references, at control-clock time t_k = k·dt."""
 
     def __init__(self, law: str, cfg: MonteCarloConfig, af: Airframe, ts: np.ndarray,
-                 noise: SensorNoise | None) -> None:
+                 noise: SensorNoise | None, n: int) -> None:
         self.law = make_law(law, cfg.gains.law_params(), af)
+        if KERNELS is not None and isinstance(self.law, BacksteppingLaw):
+            self.law = CompiledPaperLaw(self.law, n)  # type: ignore[assignment]
         self.ts = ts.tolist()
         self.ref, self.ref_rate, self.ref_acc, _ = paper_trajectory(ts)
         self.noise = noise
@@ -361,7 +400,7 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
     n = int(round(cfg.duration / dt))
     p = paths(cfg)
     af = cfg.airframe.model()
-    control = LawStage(law, cfg, af, np.arange(n) * dt, SensorNoise(d) if p.noise else None)
+    control = LawStage(law, cfg, af, np.arange(n) * dt, SensorNoise(d) if p.noise else None, B)
     delay = DelayLine(p.delay, d.delay_periods) if p.delay else None
     alloc = Allocation(cfg, af, d, p.varying_limits) if p.eq4 else None
     rotors = RotorLagStage(d.rotor_lag_tau, dt, alloc.mixer, af.hover_thrust) if alloc is not None and p.lag else None

@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -328,3 +329,32 @@ def test_compiled_kernels_give_the_numpy_bits(tmp_path):
         for law, res in compiled.results.items():
             assert_same(res, {k.split("|", 1)[1]: ref[k] for k in ref.files if k.startswith(law + "|")})
         assert any(ref[f"{law}|sat_frac"].max() > 0 for law in cfg.laws)  # the saturated path ran
+
+
+@pytest.mark.parametrize("law", ["cbsc", "sftbsc", "nftbsc"])
+def test_compiled_law_equals_the_array_law_on_hostile_inputs(law):
+    pytest.importorskip("numba")
+    from attctl.core.laws import AttitudeState, LawParams, Reference
+    from attctl.core.registry import make_law
+    from sitl.montecarlo.compiled import KERNELS
+    from sitl.montecarlo.simulation import CompiledPaperLaw
+
+    if KERNELS is None:
+        pytest.skip("compiled kernels switched off")
+    rng = np.random.default_rng(5)
+    n = 64
+    ang = rng.normal(0.0, 0.2, (n, 3))
+    ang[:8] = rng.uniform(-20.0, 20.0, (8, 3))  # beyond ±π: the full wrap
+    ang[8] = [np.nan, np.inf, -np.inf]
+    ang[9] = [np.pi, -np.pi, 3 * np.pi]
+    ang[10] = [0.1, 0.2 + 1e-300, 0.3 - 5e-324]  # z1 exactly 0 and subnormal against the reference below
+    rates = rng.normal(0.0, 1.0, (n, 3))
+    rates[11] = [np.nan, 1e300, -0.0]
+    ref = Reference(np.array([0.1, 0.2, 0.3]), np.array([0.01, -0.02, 0.0]), np.array([0.0, 0.1, -0.3]))
+    for params in (LawParams(), LawParams(k1=3.5, k2=0.7, exponent=Fraction(3, 5), smoothing_width=1e-200)):
+        array_law = make_law(law, params, Airframe())
+        with np.errstate(all="ignore"):
+            want = array_law.step(0.0, AttitudeState(ang, rates), ref)
+            got = CompiledPaperLaw(array_law, n).step(0.0, AttitudeState(ang, rates), ref)
+        for w, g in zip(want, got, strict=True):
+            assert np.array_equal(w, g, equal_nan=True)

@@ -26,9 +26,8 @@ def _acc(p, q, r, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed):
 
 
 @jit
-def paper_rk4(ang, rates, torque, J, drag, cross, jr_or, signed, dt, substeps, ang_out, rates_out):
-    """`PaperBatchStepper.step` fused over the runs (same operations, same order)."""
-    h = dt / substeps
+def _rk4_pass(ang, rates, torque, J, drag, cross, jr_or, signed, h, ang_out, rates_out):
+    # one RK4 step of every run (straight-line body: the loop over runs vectorises)
     hh, c = 0.5 * h, h / 6.0
     for i in range(ang.shape[0]):
         jx, jy, jz = J[i, 0], J[i, 1], J[i, 2]
@@ -36,57 +35,64 @@ def paper_rk4(ang, rates, torque, J, drag, cross, jr_or, signed, dt, substeps, a
         cx, cy, cz = cross[i, 0], cross[i, 1], cross[i, 2]
         jro = jr_or[i]
         a0, a1, a2 = (torque[i, 0] + 0.0) / jx, (torque[i, 1] + 0.0) / jy, (torque[i, 2] + 0.0) / jz
-        f, g, s = ang[i, 0], ang[i, 1], ang[i, 2]
         p, q, r = rates[i, 0], rates[i, 1], rates[i, 2]
-        for _ in range(substeps):
-            e0, e1, e2 = _acc(p, q, r, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
-            p2, q2, r2 = e0 * hh + p, e1 * hh + q, e2 * hh + r
-            sw0, sw1, sw2 = e0, e1, e2
-            sa0, sa1, sa2 = p2 * 2.0 + p, q2 * 2.0 + q, r2 * 2.0 + r
-            e0, e1, e2 = _acc(p2, q2, r2, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
-            sw0, sw1, sw2 = sw0 + e0 * 2.0, sw1 + e1 * 2.0, sw2 + e2 * 2.0
-            p3, q3, r3 = e0 * hh + p, e1 * hh + q, e2 * hh + r
-            sa0, sa1, sa2 = sa0 + p3 * 2.0, sa1 + q3 * 2.0, sa2 + r3 * 2.0
-            e0, e1, e2 = _acc(p3, q3, r3, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
-            sw0, sw1, sw2 = sw0 + e0 * 2.0, sw1 + e1 * 2.0, sw2 + e2 * 2.0
-            p4, q4, r4 = e0 * h + p, e1 * h + q, e2 * h + r
-            e0, e1, e2 = _acc(p4, q4, r4, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
-            sw0, sw1, sw2 = sw0 + e0, sw1 + e1, sw2 + e2
-            sa0, sa1, sa2 = sa0 + p4, sa1 + q4, sa2 + r4
-            f, g, s = f + sa0 * c, g + sa1 * c, s + sa2 * c
-            p, q, r = p + sw0 * c, q + sw1 * c, r + sw2 * c
-        ang_out[i, 0], ang_out[i, 1], ang_out[i, 2] = f, g, s
-        rates_out[i, 0], rates_out[i, 1], rates_out[i, 2] = p, q, r
+        e0, e1, e2 = _acc(p, q, r, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
+        p2, q2, r2 = e0 * hh + p, e1 * hh + q, e2 * hh + r
+        sw0, sw1, sw2 = e0, e1, e2
+        sa0, sa1, sa2 = p2 * 2.0 + p, q2 * 2.0 + q, r2 * 2.0 + r
+        e0, e1, e2 = _acc(p2, q2, r2, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
+        sw0, sw1, sw2 = sw0 + e0 * 2.0, sw1 + e1 * 2.0, sw2 + e2 * 2.0
+        p3, q3, r3 = e0 * hh + p, e1 * hh + q, e2 * hh + r
+        sa0, sa1, sa2 = sa0 + p3 * 2.0, sa1 + q3 * 2.0, sa2 + r3 * 2.0
+        e0, e1, e2 = _acc(p3, q3, r3, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
+        sw0, sw1, sw2 = sw0 + e0 * 2.0, sw1 + e1 * 2.0, sw2 + e2 * 2.0
+        p4, q4, r4 = e0 * h + p, e1 * h + q, e2 * h + r
+        e0, e1, e2 = _acc(p4, q4, r4, a0, a1, a2, k0, k1, k2, cx, cy, cz, jx, jy, jz, jro, signed)
+        sw0, sw1, sw2 = sw0 + e0, sw1 + e1, sw2 + e2
+        sa0, sa1, sa2 = sa0 + p4, sa1 + q4, sa2 + r4
+        ang_out[i, 0] = ang[i, 0] + sa0 * c
+        ang_out[i, 1] = ang[i, 1] + sa1 * c
+        ang_out[i, 2] = ang[i, 2] + sa2 * c
+        rates_out[i, 0], rates_out[i, 1], rates_out[i, 2] = p + sw0 * c, q + sw1 * c, r + sw2 * c
+
+
+@jit
+def paper_rk4(ang, rates, torque, J, drag, cross, jr_or, signed, dt, substeps, ang_out, rates_out):
+    """`PaperBatchStepper.step` fused over the runs (same operations, same order)."""
+    h = dt / substeps
+    _rk4_pass(ang, rates, torque, J, drag, cross, jr_or, signed, h, ang_out, rates_out)
+    for _ in range(substeps - 1):
+        _rk4_pass(ang_out, rates_out, torque, J, drag, cross, jr_or, signed, h, ang_out, rates_out)
 
 
 @jit
 def noise_pre(keys, inc, m1, m2, sin_c, cos_c, u, cs, sn):
-    """`CounterNoise.polar` up to the log: u ← (hi32 + ½)·2⁻³², cos θ and sin θ (same operations)."""
-    for i in range(keys.shape[0]):
-        for j in range(keys.shape[1]):
-            z = keys[i, j] + inc
-            z = z ^ (z >> np.uint64(30))
-            z = z * m1
-            z = z ^ (z >> np.uint64(27))
-            z = z * m2
-            z = z ^ (z >> np.uint64(31))
-            u[i, j] = (float(z >> np.uint64(32)) + 0.5) * 2.0**-32
-            b = (float(z & np.uint64(0xFFFFFFFF)) * 2.0**-32 - 0.5) * (0.5 * np.pi)
-            b2 = b * b
-            s = sin_c[len(sin_c) - 1]
-            for n in range(len(sin_c) - 2, -1, -1):
-                s = s * b2 + sin_c[n]
-            s = (s * b2 + 1.0) * b
-            c = cos_c[len(cos_c) - 1]
-            for n in range(len(cos_c) - 2, -1, -1):
-                c = c * b2 + cos_c[n]
-            c = c * b2 + 1.0
-            for _ in range(2):
-                t1 = s * c
-                t2 = c * c
-                c = t2 - s * s
-                s = t1 * 2.0
-            cs[i, j], sn[i, j] = c, s
+    """`CounterNoise.polar` up to the log: u ← (hi32 + ½)·2⁻³², cos θ and sin θ (same operations; flat
+    loop, Horner unrolled, so that it vectorises)."""
+    s1, s2, s3, s4, s5 = sin_c[0], sin_c[1], sin_c[2], sin_c[3], sin_c[4]
+    c1, c2, c3, c4, c5, c6 = cos_c[0], cos_c[1], cos_c[2], cos_c[3], cos_c[4], cos_c[5]
+    kf, uf, cf, sf = keys.ravel(), u.ravel(), cs.ravel(), sn.ravel()
+    for n in range(kf.shape[0]):
+        z = kf[n] + inc
+        z = z ^ (z >> np.uint64(30))
+        z = z * m1
+        z = z ^ (z >> np.uint64(27))
+        z = z * m2
+        z = z ^ (z >> np.uint64(31))
+        uf[n] = (float(z >> np.uint64(32)) + 0.5) * 2.0**-32
+        b = (float(z & np.uint64(0xFFFFFFFF)) * 2.0**-32 - 0.5) * (0.5 * np.pi)
+        b2 = b * b
+        s = (((s5 * b2 + s4) * b2 + s3) * b2 + s2) * b2 + s1  # CounterNoise's Horner order
+        s = (s * b2 + 1.0) * b
+        c = ((((c6 * b2 + c5) * b2 + c4) * b2 + c3) * b2 + c2) * b2 + c1
+        c = c * b2 + 1.0
+        t1 = s * c  # sin 2x = 2 sin x cos x, cos 2x = cos² x − sin² x, twice
+        c = c * c - s * s
+        s = t1 * 2.0
+        t1 = s * c
+        c = c * c - s * s
+        s = t1 * 2.0
+        cf[n], sf[n] = c, s
 
 
 @jit
@@ -275,3 +281,33 @@ def law_post(linear_v, z1, z2, pz2, dphi, rates, rr, racc, k1, k2, J, drag, jr_o
             f = f0 if j == 0 else (f1 if j == 1 else f2)
             u[i, j] = ((-f + ad) + v) * J[j]
 
+
+
+@jit
+def true_error(ang, ref, z1):
+    """z1 = wrap(ξ − ξ_d) per run (`SensorNoise.true_error`)."""
+    for i in range(ang.shape[0]):
+        for j in range(3):
+            z1[i, j] = _wrap(ang[i, j] - ref[j])
+
+
+@jit
+def delay_push(line, start, u, rows, out):
+    """`DelayLine.push`: u into the line's rows start…start+B−1, then out[i] = line[rows[i]]."""
+    for i in range(u.shape[0]):
+        for j in range(3):
+            line[start + i, j] = u[i, j]
+    for i in range(u.shape[0]):
+        r = rows[i]
+        for j in range(3):
+            out[i, j] = line[r, j]
+
+
+@jit
+def rates_within(rates, max_rate):
+    """True when every |rate| <= max_rate (NaN fails): `DivergenceGuard.check`'s fast test."""
+    for i in range(rates.shape[0]):
+        for j in range(3):
+            if not abs(rates[i, j]) <= max_rate:
+                return False
+    return True

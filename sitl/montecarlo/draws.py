@@ -110,6 +110,7 @@ def noise_constants():
     """For the compiled noise kernel (sitl/montecarlo/compiled.py): k ↦ (key increment of step k, the two
     splitmix64 multipliers, the sin and cos Taylor coefficients as arrays)."""
     sin_c, cos_c = np.array(_SIN), np.array(_COS)
+    assert len(sin_c) == 5 and len(cos_c) == 6  # the kernel's unrolled Horner
 
     def at(k: int) -> tuple[np.uint64, np.uint64, np.uint64, np.ndarray, np.ndarray]:
         return np.uint64(((k + 1) * _GAMMA) & _MASK64), _M1, _M2, sin_c, cos_c

@@ -14,7 +14,12 @@ bit), and results do not depend on --workers.
 
 Speed: demands strictly inside the rotor limits are realised exactly by eq. (4)
 (M·M⁻¹·u = u, no call needed); only the rows that would saturate go through
-`Mixer.allocate` (desaturation), with their own per-run limits.
+`Mixer.allocate` (desaturation), with their own per-run limits. Every array is a
+contiguous (B, 3) (or rotor-major (4, B)) buffer allocated once per group: numpy's
+loops over views such as x[:, 3:] of a (B, 6) array are 4× slower than over a
+contiguous array. With numba installed (the `fast` extra) each stage runs its
+arithmetic in a compiled kernel instead (sitl/montecarlo/compiled.py: the same
+operations in the same order, numpy's transcendental functions; the same bits).
 
 Rotor lag: the first-order lag τ Ω̇ = Ω_cmd − Ω is stepped exactly over each
 control period in place (per-run τ) by `attctl.core.rotors.RotorLag`:
@@ -111,6 +116,9 @@ class SensorNoise:
 
     def true_error(self, ang: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """The true tracking error z1 = wrap(ξ − ξ_d) (B, 3), rad, for the metrics (an internal buffer)."""
+        if KERNELS is not None:
+            KERNELS.true_error(ang, ref, self.z1_true)
+            return self.z1_true
         np.subtract(ang, ref, out=self.z1_true)
         wrap_angle(self.z1_true, out=self.z1_true)
         return self.z1_true
@@ -194,6 +202,9 @@ class DelayLine:
         """Store the command u (B, 3) of step k; the command to apply now (B, 3), N·m (an internal buffer)."""
         L, B = self.L, self.B
         slot = k % L
+        if KERNELS is not None:
+            KERNELS.delay_push(self.line, slot * B, np.ascontiguousarray(u), self.rows[slot], self.out)
+            return self.out
         self.line[slot * B:(slot + 1) * B] = u
         return np.take(self.line, self.rows[slot], axis=0, out=self.out)
 
@@ -320,8 +331,12 @@ class DivergenceGuard:
     def check(self, ang: np.ndarray, rates: np.ndarray, ang_new: np.ndarray, rates_new: np.ndarray) -> None:
         """The state after the step (ang_new, rates_new, fixed in place): the runs that diverged now or
         before are kept at (ang, rates)."""
-        a = np.abs(rates_new, out=self.abs_rate)
-        if not a.max() <= self.max_rate:  # NaN fails too
+        if KERNELS is not None:
+            within = KERNELS.rates_within(rates_new, self.max_rate)
+        else:
+            within = np.abs(rates_new, out=self.abs_rate).max() <= self.max_rate  # NaN fails too
+        if not within:
+            a = np.abs(rates_new, out=self.abs_rate)
             rate_ok = a <= self.max_rate
             self.frozen |= ~rate_ok.all(axis=1)
             self.any_frozen = True

@@ -88,6 +88,7 @@ def run_study_dask(cfg: MonteCarloConfig, scheduler: str | None = None, workers:
             raise DaskEngineError(f"the Dask scheduler at {client.scheduler.address} has no workers "
                                   f"(waited {CONNECT_TIMEOUT_S:g} s)") from exc
         n_workers = len(client.nthreads())
+        address = client.scheduler.address
         nb = n_batches(cfg)
         steps = {b: work_units(cfg, draw_batch(cfg, b)) for b in range(nb)}
         bar = StudyProgress(sum(steps.values()) * len(cfg.laws), progress)
@@ -104,6 +105,9 @@ def run_study_dask(cfg: MonteCarloConfig, scheduler: str | None = None, workers:
                 try:
                     parts.append(fut.result())
                 except Exception as exc:  # KilledWorker, CancelledError (scheduler gone), the task's own
+                    if "connection-lost" in str(exc) or client.status in ("closing", "closed"):
+                        raise DaskEngineError(f"lost the connection to the Dask scheduler at {address} "
+                                              f"(task ({law}, batch {b}) not finished): {exc}") from exc
                     raise DaskEngineError(f"Dask task ({law}, batch {b}) failed: {type(exc).__name__}: "
                                           f"{exc}") from exc
                 bar.add(steps[b])

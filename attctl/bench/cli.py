@@ -61,7 +61,7 @@ from attctl.bench.report import render_table
 PROFILES = {
     "quick": {"micro": 3000, "offline_reps": 3, "offline_s": 0.5, "lockstep_runs": 1, "lockstep_s": 5.0,
               "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0,
-              "mc_paired_runs": 300, "mc_paired_s": 3.0},
+              "mc_paired_runs": 200, "mc_paired_s": 2.0},
     "full": {"micro": 30000, "offline_reps": 5, "offline_s": 2.0, "lockstep_runs": 3, "lockstep_s": 10.0,
              "realtime_s": 20.0, "telemetry": 20000, "daemon_ticks": 10000, "mc_runs": 2500,
              "mc_s": 10.0, "mc_paired_runs": 3000, "mc_paired_s": 10.0},

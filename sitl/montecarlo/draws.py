@@ -106,6 +106,18 @@ _SIN = (-1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800)
 _COS = (-1 / 2, 1 / 24, -1 / 720, 1 / 40320, -1 / 3628800, 1 / 479001600)
 
 
+def noise_constants():
+    """For the compiled noise kernel (sitl/montecarlo/compiled.py): k ↦ (key increment of step k, the two
+    splitmix64 multipliers, the sin and cos Taylor coefficients as arrays)."""
+    sin_c, cos_c = np.array(_SIN), np.array(_COS)
+    assert len(sin_c) == 5 and len(cos_c) == 6  # the kernel's unrolled Horner
+
+    def at(k: int) -> tuple[np.uint64, np.uint64, np.uint64, np.ndarray, np.ndarray]:
+        return np.uint64(((k + 1) * _GAMMA) & _MASK64), _M1, _M2, sin_c, cos_c
+
+    return at
+
+
 class CounterNoise:
     """Standard normal samples n(key, k) for per-run keys (B, 3) and step k: (B, 6) per step.
 
@@ -130,6 +142,15 @@ class CounterNoise:
 
     def normals(self, k: int) -> np.ndarray:
         """(B, 6) standard normals for step k (a view of an internal buffer)."""
+        u, c, s = self.polar(k)
+        m = s.shape[-1]
+        np.multiply(u, c, out=self.out[:, :m])
+        np.multiply(u, s, out=self.out[:, m:])
+        return self.out
+
+    def polar(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, cos θ, sin θ) of step k, each (B, 3) (internal buffers): the normals are r·cos θ
+        (the first three of `normals`) and r·sin θ (the last three)."""
         z, t, u, b, b2, s, c = self._z, self._t, self._u, self._b, self._b2, self._s, self._c
         np.add(self.keys, np.uint64(((k + 1) * _GAMMA) & _MASK64), out=z)
         np.right_shift(z, _S30, out=t)
@@ -172,7 +193,4 @@ class CounterNoise:
             np.multiply(s, s, out=s)
             np.subtract(b2, s, out=c)
             np.multiply(b, 2.0, out=s)
-        m = s.shape[-1]
-        np.multiply(u, c, out=self.out[:, :m])
-        np.multiply(u, s, out=self.out[:, m:])
-        return self.out
+        return u, c, s

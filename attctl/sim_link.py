@@ -69,10 +69,13 @@ class SimLink:
         # the sim link is never signed: its two outgoing messages are packed with pre-built headers (one
         # sequence counter for both), the same bytes pymavlink would produce, in a fifth of the time
         enc = mio.FastEncoder(sysid, compid)
+        self._fast_att = mio.FastDecoder("attitude")
+        self._fast_hsq = mio.FastDecoder("hil_state_quaternion")
         self._pack_controls = enc.packer("hil_actuator_controls")
         self._pack_heartbeat = enc.packer("heartbeat")
         self.link: mio.UdpLink | None = None
         self.counters: Counter[str] = Counter()
+        self.last_sent = -1e18  # monotonic time of our last datagram to the vehicle
         self._peer: tuple | None = None
         self._peer_seen = 0.0
         self._flags = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
@@ -126,7 +129,26 @@ class SimLink:
                 out.append(st)
         return out
 
+    def _fast_state(self, data: bytes, now: float) -> VehicleState | None | bool:
+        """The SITL's state datagram — exactly one unsigned ATTITUDE then one HIL_STATE_QUATERNION — parsed with
+        pre-built decoders (a tenth of pymavlink's cost); False when the datagram is anything else."""
+        if len(data) < 24 or data[0] != 0xFD:
+            return False
+        n1 = data[1] + 12
+        a = self._fast_att.parse(data[:n1])
+        h = self._fast_hsq.parse(data[n1:]) if a is not None else None
+        if h is None:
+            return False
+        if self.tap is not None:
+            self.tap(data[:n1])
+            self.tap(data[n1:])
+        av = a[2]  # (time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed)  # type: ignore[index]
+        return self._validated((av[1], av[2], av[3]), (av[4], av[5], av[6]), int(h[2][0]), now)
+
     def _decode(self, data: bytes, now: float) -> VehicleState | None:
+        fast = self._fast_state(data, now)
+        if fast is not False:
+            return fast  # type: ignore[return-value]
         msgs = self.codec.decode(data)
         att = None
         t_us = None
@@ -166,6 +188,11 @@ class SimLink:
         except (AttributeError, TypeError, ValueError):
             self.counters["state_rejected"] += 1
             return None
+        return self._validated(ang, rates, int(t_us), now)
+
+    def _validated(self, ang: tuple[float, float, float], rates: tuple[float, float, float], t_us: int,
+                   now: float) -> VehicleState | None:
+        """A VehicleState when angles (rad) and rates (rad/s) are finite and in range; else None, counted."""
         lim_a, lim_r = math.pi + 1e-3, self.max_rate
         ok = all(math.isfinite(a) and abs(a) <= lim_a for a in ang) and \
             all(math.isfinite(r) and abs(r) <= lim_r for r in rates)
@@ -181,6 +208,7 @@ class SimLink:
     def _send(self, now: float, pkt: bytes) -> None:
         assert self.link is not None
         self.link.send_remote(pkt, now)
+        self.last_sent = now
         if self.tap is not None:
             self.tap(pkt)
 

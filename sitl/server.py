@@ -372,6 +372,8 @@ class SitlServer:
                 data, addr = recvfrom(4096)
             except OSError:  # timeout, interrupted, or ICMP port unreachable from a client that went away
                 continue
+            # an answer within the window (even one that came after a shorter spin) means: spin again
+            spin_hit = spin_hit or monotonic() - self._last_sent <= spin
             for t_us, controls, mode in self._actuators(data, addr):
                 if t_us != veh.t_us:
                     counters.stale_actuator += 1

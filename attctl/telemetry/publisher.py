@@ -137,6 +137,9 @@ class Telemetry:
         self._pubs: dict[str, Any] = {}
         self._queryable: Any = None
         self._thread: threading.Thread | None = None
+        #: After a successful `open()`: "listen", the locators the session really listens on (bound ports,
+        #: e.g. "tcp/127.0.0.1:40097" for a configured "tcp/127.0.0.1:0"), and "connect", the endpoints it
+        #: connects to (with a listen endpoint found in use). Empty before, and when open() failed.
         self.endpoints: dict[str, list[str]] = {"listen": [], "connect": []}
         self._opened = False
 
@@ -146,7 +149,8 @@ class Telemetry:
         """Open the zenoh session, declare the publishers and the config queryable, start the thread.
 
         Never raises: any failure logs "telemetry off: <reason>" through `log` and leaves `active` False;
-        the caller keeps going (publish_* are then no-ops). Does nothing when disabled, when already
+        the caller keeps going (publish_* are then no-ops). On success `endpoints` holds the locators the
+        session listens on, with the ports it really bound. Does nothing when disabled, when already
         opened, or after close(). Returns self, so `tel = Telemetry(settings, log).open()` reads as one.
         """
         with self._lock:  # close() waits for an open() in progress
@@ -158,6 +162,7 @@ class Telemetry:
             except Exception as exc:  # never raise because of zenoh
                 self._warn(f"telemetry off: {error_text(exc)}")
                 self._teardown()
+                self.endpoints = {"listen": [], "connect": []}
                 return self
             self.active = True
         atexit.register(_close_at_exit, weakref.ref(self))

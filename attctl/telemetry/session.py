@@ -2,8 +2,15 @@
 
 Shared by the publisher (`publisher.Telemetry`) and the `attctl telemetry` command (`cli`): the JSON5
 configuration built from plain values, opening a session (with the publisher's listen-in-use fallback),
-declaring a JSON publisher, and error texts without zenoh's Rust source locations. Everything else in
-the package handles zenoh objects only through their methods (`put`, `get`, `declare_subscriber`, ...).
+declaring a JSON publisher, reading back the locators a session really listens on, and error texts
+without zenoh's Rust source locations. Everything else in the package handles zenoh objects only through
+their methods (`put`, `get`, `declare_subscriber`, ...).
+
+Bound ports: a listen endpoint with port 0 gets an OS-chosen port. zenoh-python (1.x) has no
+`SessionInfo.locators()`, so a session that listens has its admin space enabled, read-only, and
+`listen_locators` asks it (`@/<zid>/<mode>`, answered in-process) for the locators it listens on, with
+the real ports. Whoever reaches the session can read the same (its zid, version, locators, the peers
+it is connected to and link state; nothing is writable); gossip already tells them the locators.
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
 #: The payload encoding of every telemetry key.
 JSON_ENCODING = "application/json"
 MODES = ("peer", "client")
+#: Upper bound on reading a session's own admin space, s (an in-process query: about a millisecond).
+LOCATORS_TIMEOUT_S = 5.0
 
 
 def zenoh_missing() -> str:
@@ -39,13 +48,20 @@ def zenoh_missing() -> str:
 
 def zenoh_config_json(mode: str, listen: Sequence[str], connect: Sequence[str], multicast_scouting: bool,
                       gossip: bool) -> str:
-    """The zenoh JSON5 configuration for these settings (client mode never listens)."""
-    return json.dumps({
+    """The zenoh JSON5 configuration for these settings (client mode never listens).
+
+    A configuration that listens also enables the admin space, read-only, so that `listen_locators` can
+    tell which ports the session got (see the module docstring)."""
+    listen = list(listen) if mode == "peer" else []
+    doc: dict[str, Any] = {
         "mode": mode,
-        "listen": {"endpoints": list(listen) if mode == "peer" else []},
+        "listen": {"endpoints": listen},
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": bool(multicast_scouting)}, "gossip": {"enabled": bool(gossip)}},
-    })
+    }
+    if listen:
+        doc["adminspace"] = {"enabled": True, "permissions": {"read": True, "write": False}}
+    return json.dumps(doc)
 
 
 def error_text(exc: BaseException) -> str:
@@ -88,9 +104,34 @@ def open_session(cfg_json: str) -> Any:
     return zenoh.open(zenoh.Config.from_json5(cfg_json))
 
 
+def listen_locators(session: Any, mode: str, timeout: float = LOCATORS_TIMEOUT_S) -> list[str]:
+    """The locators `session` listens on, as bound (an endpoint with port 0 shows the port it got), e.g.
+    ["tcp/127.0.0.1:40097"]; [] for a client. Read from the session's own admin space (enabled by
+    `zenoh_config_json` when it listens). RuntimeError when the admin space gives no answer."""
+    if mode != "peer":
+        return []
+    zid = str(session.info.zid())
+    why = "no reply"
+    for reply in session.get(f"@/{zid}/{mode}", timeout=timeout):
+        ok = reply.ok
+        if ok is None:
+            why = f"error reply {reply.err.payload.to_string()!r}"
+            continue
+        try:
+            locators = json.loads(ok.payload.to_string())["locators"]
+        except (ValueError, KeyError, TypeError) as exc:
+            why = f"unexpected reply ({exc})"
+            continue
+        if isinstance(locators, list) and all(isinstance(loc, str) for loc in locators):
+            return list(locators)
+        why = f"unexpected locators {locators!r}"
+    raise RuntimeError(f"zenoh: cannot read the session's listen locators from @/{zid}/{mode}: {why}")
+
+
 def open_peer(mode: str, listen: Sequence[str], connect: Sequence[str], multicast_scouting: bool, gossip: bool,
               log: Callable[[str], None]) -> tuple[Any, dict[str, list[str]]]:
-    """Open the publisher's session; returns (session, {"listen": [...], "connect": [...]} actually used).
+    """Open the publisher's session; returns (session, {"listen": [...], "connect": [...]}): the locators
+    it really listens on (`listen_locators`: bound ports, never port 0) and the endpoints it connects to.
 
     In peer mode a listen endpoint already in use (another vehicle on the host) is connected to instead,
     and its address with port 0 listened on (said once through `log`); an empty listen list means an
@@ -123,7 +164,12 @@ def open_peer(mode: str, listen: Sequence[str], connect: Sequence[str], multicas
                     listen.append(eph)
             log(f"telemetry: {', '.join(busy)} already in use (another vehicle?); connecting to it instead")
             continue
-        return session, {"listen": listen, "connect": connect}
+        try:
+            bound = listen_locators(session, mode)
+        except Exception as exc:  # the session works; only the report of its ports is missing
+            log(f"telemetry: {error_text(exc)}; reporting the configured listen endpoints")
+            bound = listen
+        return session, {"listen": bound, "connect": connect}
     raise RuntimeError(f"cannot listen on {', '.join(asked)}")
 
 

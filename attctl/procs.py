@@ -1,9 +1,11 @@
 """Child processes and ports: the one implementation the demo, the bench and the tests use.
 
 - A child binds its own sockets (port 0 where any port will do) and says which it got on a
-  machine-readable ready line on stderr: `sitl: ready {...}` (the SITL) or
-  `[attctl HH:MM:SS] ready {...}` (the daemon). `Child.wait_ready()` waits for that line and parses
-  it; the parent then talks to the ports reported there. No port is ever chosen by binding port 0,
+  machine-readable ready line on stderr: `sitl: ready {...}` (the SITL),
+  `[attctl HH:MM:SS] ready {...}` (the daemon) or `attctl telemetry: ready {...}` (the subscriber,
+  recorder and Foxglove bridge); Zenoh listeners are reported as bound (`zenoh_listen`).
+  `Child.wait_ready()` waits for that line and parses it; the parent then talks to the ports reported
+  there. No port is ever chosen by binding port 0,
   closing the socket and handing the number on (someone else can take it in between).
 - Where the parent needs a port for the child to send to (a test ground station, a sink for a link
   nobody reads), the parent binds its own socket first (`udp_socket()`) and keeps it open for as long
@@ -28,8 +30,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 
-#: The ready line of `attctl sitl` and of `attctl run` (group 1: the JSON object).
-READY_RE = re.compile(r"^(?:sitl: |\[attctl [^\]]*\] )ready (\{.*\})[ \t]*$", re.MULTILINE)
+#: The ready line of `attctl sitl`, `attctl run` and `attctl telemetry` (group 1: the JSON object).
+READY_RE = re.compile(r"^(?:sitl: |\[attctl [^\]]*\] |attctl telemetry: )ready (\{.*\})[ \t]*$", re.MULTILINE)
 #: Wall seconds a child gets to print its ready line (generous: start-up imports numpy, zenoh, pymavlink).
 READY_TIMEOUT = 30.0
 #: How often the log file is read while waiting for a line.
@@ -85,7 +87,8 @@ def port_of(sock: socket.socket) -> int:
 def listening_tcp_ports(pid: int) -> list[int]:
     """TCP ports process `pid` listens on, as the kernel reports them (Linux /proc; [] elsewhere).
 
-    For children that bind port 0 without reporting the port they got (e.g. a zenoh listener)."""
+    Not how a port is found (every child reports its bound ports on its ready line): a check, from
+    outside, of what a process really holds (e.g. that a constructor bound nothing)."""
     inodes: set[str] = set()
     with contextlib.suppress(OSError):
         for fd in os.listdir(f"/proc/{pid}/fd"):

@@ -6,6 +6,11 @@ instead (`sinks`; the mcap and foxglove extras). Exit 0 on Ctrl-C / SIGTERM / --
 2 on usage errors (a missing extra included), 1 on failure. Sessions are opened through
 `attctl.telemetry.session` (peer mode, multicast scouting off by default, connecting to
 tcp/127.0.0.1:7447 where every vehicle of the host is reachable).
+
+Once subscribed (subscriber, --mcap, --foxglove), a machine-readable line goes to stderr, like the
+daemon's and the SITL's: `attctl telemetry: ready {"key": ..., "zenoh_listen": [...], "zenoh_connect":
+[...]}` (plus "foxglove": the ws:// URL, "mcap": the file, when serving / recording). `zenoh_listen` holds
+the locators really bound, so `--listen tcp/127.0.0.1:0` tells whoever started it where to connect.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from attctl.telemetry.session import (
     check_config,
     check_key_expr,
     error_text,
+    listen_locators,
     open_session,
     zenoh_config_json,
     zenoh_missing,
@@ -180,6 +186,26 @@ class _Stop(Exception):
     pass
 
 
+#: What precedes the JSON of the ready line on stderr (attctl.procs.READY_RE matches it).
+READY_PREFIX = "attctl telemetry: ready "
+
+
+def print_ready(doc: dict) -> None:
+    """The machine-readable ready line on stderr (see the module docstring)."""
+    print(READY_PREFIX + json.dumps(doc), file=sys.stderr, flush=True)
+
+
+def _bound(session: Any, mode: str, listen: Sequence[str]) -> list[str]:
+    """The locators the session listens on (bound ports); the configured endpoints if zenoh won't say."""
+    if not listen:
+        return []
+    try:
+        return listen_locators(session, mode)
+    except Exception as exc:
+        print(f"attctl telemetry: {error_text(exc)}; reporting the configured listen endpoints", file=sys.stderr)
+        return list(listen)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """`attctl telemetry`: exit 0 on Ctrl-C / --duration / --count, 2 on usage errors, 1 on failure."""
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
@@ -230,9 +256,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.query:
             return _run_query(session, args.query, deadline)
+        ready = {"key": args.key, "zenoh_listen": _bound(session, args.mode, args.listen),
+                 "zenoh_connect": list(connect)}
         if args.mcap or args.foxglove:
-            return _run_sinks(session, args, deadline)
-        return _run_subscriber(session, args, deadline)
+            return _run_sinks(session, args, deadline, ready)
+        return _run_subscriber(session, args, deadline, ready)
     except (KeyboardInterrupt, _Stop):
         return 0
     except BrokenPipeError:
@@ -263,13 +291,22 @@ def _check_sinks(args: argparse.Namespace) -> str:
     return missing_extras(bool(args.mcap), args.foxglove) or (check_mcap_path(args.mcap) if args.mcap else "")
 
 
-def _run_sinks(session: Any, args: argparse.Namespace, deadline: float) -> int:
+def _run_sinks(session: Any, args: argparse.Namespace, deadline: float, ready_doc: dict) -> int:
     from attctl.telemetry import sinks
 
     with sinks.StopFlag() as stop:  # from here on SIGINT/SIGTERM end the loop instead of raising
         opened, ready = sinks.open_sinks(args.mcap, args.foxglove, args.foxglove_host, args.foxglove_port,
                                          args.key)
-        return sinks.run(session, args.key, opened, ready, deadline, args.count, stop)
+        from attctl.telemetry.foxglove_bridge import FoxgloveBridge
+        from attctl.telemetry.recording import McapRecorder
+
+        for s in opened:
+            if isinstance(s, FoxgloveBridge):
+                ready_doc["foxglove"] = s.url
+            elif isinstance(s, McapRecorder):
+                ready_doc["mcap"] = str(s.path)
+        return sinks.run(session, args.key, opened, ready, deadline, args.count, stop,
+                         on_subscribed=lambda: print_ready(ready_doc))
 
 
 def _open_retrying(cfg_json: str, mode: str, connect: Sequence[str], deadline: float) -> Any:
@@ -320,7 +357,7 @@ def _json_line(key: str, raw: bytes) -> str:
     return '{"key":' + json.dumps(key) + ',"payload":' + text + "}"
 
 
-def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float) -> int:
+def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float, ready_doc: dict) -> int:
     inbox: queue.SimpleQueue[tuple[float, str, bytes]] = queue.SimpleQueue()
 
     def on_sample(sample: Any) -> None:
@@ -328,6 +365,7 @@ def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float) -> 
             inbox.put((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))
 
     sub = session.declare_subscriber(args.key, on_sample)
+    print_ready(ready_doc)
     table = RateTable() if args.rate else None
     tty = sys.stdout.isatty()
     next_table = time.monotonic() + 1.0

@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -133,8 +133,10 @@ class StopFlag:
 
 
 def run(session: Any, key: str, sinks: Sequence[Sink], ready: Sequence[str], deadline: float,
-        count: int | None, stop: StopFlag, inbox: Inbox | None = None) -> int:
-    """Subscribe to `key` and feed every sample to `sinks` (already opened) until a stop; close them."""
+        count: int | None, stop: StopFlag, inbox: Inbox | None = None,
+        on_subscribed: Callable[[], None] | None = None) -> int:
+    """Subscribe to `key` and feed every sample to `sinks` (already opened) until a stop; close them.
+    Once subscribed: the `ready` lines on stdout, then `on_subscribed()` (the CLI's ready line)."""
     inbox = inbox or Inbox()
     err = sys.stderr
     received = 0
@@ -148,6 +150,8 @@ def run(session: Any, key: str, sinks: Sequence[Sink], ready: Sequence[str], dea
         sub = session.declare_subscriber(key, on_sample)
         for line in ready:
             print(line, flush=True)
+        if on_subscribed is not None:
+            on_subscribed()
         while not stop.event.is_set():
             now = time.monotonic()
             if now >= deadline:

@@ -264,8 +264,10 @@ class SitlServer:
         self.log.write(f"sitl: listening on udp {cfg.host}:{self.port} ({cfg.mode}, dt {cfg.dt:g} s, "
                        f"speed {cfg.speed}, model {self.cfg.plant.model})\n")
         # The machine-readable line whoever started us waits for (ports bound, about to serve).
+        tel = self.truth.telemetry  # truth.zenoh: the locators its Zenoh peer really listens on
         self.log.write("sitl: ready " + json.dumps({"host": cfg.host, "port": self.port, "sysid": cfg.sysid,
-                                                    "mode": cfg.mode}) + "\n")
+                                                    "mode": cfg.mode,
+                                                    "zenoh_listen": tel.endpoints["listen"] if tel else []}) + "\n")
         self.log.flush()
         now = time.monotonic()
         self._next_hb = now

@@ -207,38 +207,30 @@ def read_csv_columns(path: Path) -> dict[str, list[float]]:
 
 # ---------------------------------------------------------------------------------------------- zenoh
 def zenoh_endpoint(child: procs.Child) -> str:
-    """The tcp endpoint a daemon's zenoh peer listens on: from its ready line, or — when that still says
-    port 0 — the one TCP port the kernel shows the child listening on."""
-    listen = [ep for ep in child.ready.get("zenoh_listen", []) if not ep.endswith(":0")]
-    if listen:
-        return listen[0]
-    ports = child.listening_tcp_ports()
-    assert len(ports) == 1, f"{child.name}: listening on TCP ports {ports}, expected one"
-    return f"tcp/127.0.0.1:{ports[0]}"
+    """The loopback tcp endpoint a child's zenoh peer listens on, from its ready line (`zenoh_listen`: the
+    locators really bound, reported by the daemon, the SITL with `truth.zenoh` and `attctl telemetry`)."""
+    listen = child.ready.get("zenoh_listen", [])
+    tcp = [ep for ep in listen if ep.startswith("tcp/127.0.0.1:")]
+    assert tcp, f"{child.name}: no loopback tcp endpoint in its ready line's zenoh_listen {listen}"
+    assert not tcp[0].endswith(":0"), f"{child.name}: reported {tcp[0]}, not the port it bound"
+    return tcp[0]
 
 
 def open_zenoh_listener(connect: tuple[str, ...] = ()) -> tuple[Any, str]:
     """A zenoh peer session of this process listening on an OS-chosen loopback port: (session, endpoint).
 
-    The port is read back from the session's own admin space (no port is picked beforehand)."""
+    The port is the one the session bound, read back from it (no port is picked beforehand)."""
     import zenoh
 
-    from attctl import telemetry as tm
+    from attctl.telemetry import session as zs
 
-    cfg = zenoh.Config.from_json5(tm.zenoh_config_json("peer", ["tcp/127.0.0.1:0"], list(connect), False, True))
-    cfg.insert_json5("adminspace/enabled", "true")
-    session = zenoh.open(cfg)
+    session = zenoh.open(zenoh.Config.from_json5(zs.zenoh_config_json("peer", ["tcp/127.0.0.1:0"], list(connect),
+                                                                      False, True)))
     try:
-        zid = str(session.info.zid())
-        for reply in session.get(f"@/{zid}/peer", timeout=5.0):
-            if reply.ok is not None:
-                locators = json.loads(reply.ok.payload.to_string())["locators"]
-                return session, next(loc for loc in locators if loc.startswith("tcp/127.0.0.1:"))
-    except Exception:
+        return session, next(loc for loc in zs.listen_locators(session, "peer") if loc.startswith("tcp/127.0.0.1:"))
+    except BaseException:
         session.close()
         raise
-    session.close()
-    raise RuntimeError("zenoh: no locator in the session's admin space")
 
 
 def reopen_zenoh_listener(endpoint: str) -> Any:

@@ -13,10 +13,13 @@ on sys.path when it loads that conftest); the `harness` fixture is defined there
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
+import socket
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -241,3 +244,93 @@ def reopen_zenoh_listener(endpoint: str) -> Any:
     from attctl import telemetry as tm
 
     return zenoh.open(zenoh.Config.from_json5(tm.zenoh_config_json("peer", [endpoint], [], False, True)))
+
+
+def refusing_tcp_socket() -> socket.socket:
+    """A loopback TCP socket bound to an OS-chosen port and not listening: a connection to it is refused
+    (ECONNREFUSED), and nobody else can listen there while the caller holds it. "An endpoint where nothing
+    answers", without picking a port and closing it."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+    except OSError:
+        s.close()
+        raise
+    return s
+
+
+class LateTcpListener:
+    """A loopback TCP port held from the start that refuses connections until `forward_to(port)`; from
+    then on it accepts them and relays each, both ways, to 127.0.0.1:port (e.g. a zenoh listener bound
+    on port 0). For tests where a client starts before its server: the port exists before the server
+    does, and nobody else can take it in between (nothing is picked and closed)."""
+
+    def __init__(self) -> None:
+        self.sock = refusing_tcp_socket()
+        self.port = procs.port_of(self.sock)
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self._target: int | None = None
+        self._closed = threading.Event()
+        self._conns: list[socket.socket] = []
+        self._lock = threading.Lock()
+        self.relayed = 0
+
+    def forward_to(self, port: int) -> None:
+        """Start listening; every connection accepted from now on is relayed to 127.0.0.1:port."""
+        self._target = port
+        self.sock.listen(16)
+        self.sock.settimeout(0.1)  # the accept loop checks for close() this often
+        threading.Thread(target=self._accept, name=f"relay:{self.port}", daemon=True).start()
+
+    def _accept(self) -> None:
+        while not self._closed.is_set():
+            try:
+                down, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            try:
+                up = socket.create_connection(("127.0.0.1", self._target), timeout=10.0)
+            except OSError:
+                down.close()
+                continue
+            for c in (down, up):
+                c.settimeout(None)
+            with self._lock:
+                if self._closed.is_set():
+                    down.close()
+                    up.close()
+                    return
+                self._conns += [down, up]
+                self.relayed += 1
+            for a, b in ((down, up), (up, down)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pump(src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            with contextlib.suppress(OSError):
+                dst.shutdown(socket.SHUT_WR)
+
+    def close(self) -> None:
+        """Stop accepting, cut every relayed connection, release the port."""
+        self._closed.set()
+        with self._lock:
+            conns, self._conns = self._conns, []
+        for c in conns:
+            with contextlib.suppress(OSError):
+                c.shutdown(socket.SHUT_RDWR)
+            c.close()
+        self.sock.close()
+
+    def __enter__(self) -> LateTcpListener:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

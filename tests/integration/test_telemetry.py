@@ -1,14 +1,15 @@
-"""Zenoh telemetry over real zenoh sessions on loopback (explicit free tcp ports, multicast scouting off).
+"""Zenoh telemetry over real zenoh sessions on loopback (explicit endpoints, multicast scouting off).
 
 Publisher: attctl.telemetry.Telemetry. Subscribers: an in-process zenoh session and the `attctl telemetry`
-CLI as a subprocess. Every wait is bounded; subprocesses are killed in `finally`.
+CLI as a subprocess. Ports: a publisher that listens binds port 0 and the test reads the port it got
+from `Telemetry.endpoints` (the locators zenoh really bound); nothing picks a port and closes it.
+Every wait is bounded; subprocesses are killed in `finally`.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import socket
 import subprocess
 import sys
 import threading
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from testkit import LateTcpListener, refusing_tcp_socket
 
 from attctl import telemetry as tm
 from attctl.telemetry import Telemetry, TelemetrySettings
@@ -32,14 +34,20 @@ STATE_FIELDS = {
 }
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+#: Listen here: an OS-chosen loopback port, read back with `bound`.
+ANY_PORT = tm.EPHEMERAL_LOOPBACK
 
 
 def endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
+
+
+def bound(tel: Telemetry) -> str:
+    """The loopback tcp endpoint an opened publisher really listens on (its port as bound)."""
+    assert tel.active, "telemetry did not open"
+    [ep] = [loc for loc in tel.endpoints["listen"] if loc.startswith("tcp/127.0.0.1:")]
+    assert int(ep.rsplit(":", 1)[1]) > 0, ep
+    return ep
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 10.0, poll: float = 0.02) -> bool:
@@ -71,11 +79,6 @@ class Sink:
 
     def close(self) -> None:
         self.session.close()
-
-
-@pytest.fixture
-def port() -> int:
-    return free_port()
 
 
 @pytest.fixture
@@ -125,12 +128,12 @@ def check_state(p: dict) -> None:
 # ----------------------------------------------------------------------------------------- publisher
 
 
-def test_state_decimated_to_state_hz_with_every_field_typed(port: int, closer: list) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/7", state_hz=50.0),
+def test_state_decimated_to_state_hz_with_every_field_typed(closer: list) -> None:
+    tel = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/7", state_hz=50.0),
                     log=print).open()
     closer.append(tel)
     assert tel.active
-    sink = Sink([endpoint(port)])
+    sink = Sink([bound(tel)])
     closer.append(sink)
     connect_probe(tel, sink)
 
@@ -157,10 +160,11 @@ def test_state_decimated_to_state_hz_with_every_field_typed(port: int, closer: l
     assert st["active"] and st["dropped"] == 0 and st["keys"]["state"] == 50
 
 
-def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/3", state_hz=0.0)).open()
+def test_every_call_when_state_hz_zero_and_time_reset(closer: list) -> None:
+    tel = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/3", state_hz=0.0)).open()
     closer.append(tel)
-    sink = Sink([endpoint(port)])
+    ep = bound(tel)
+    sink = Sink([ep])
     closer.append(sink)
     connect_probe(tel, sink)
     for k in range(30):
@@ -171,7 +175,7 @@ def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -
     # decimated publisher: sim time restarting (a new run) resynchronises instead of going silent
     # configured like vehicles 2..N of the demo (listen [], connect to vehicle 1): it still listens on an
     # ephemeral loopback port, which gossip hands to the sink — zenoh peers do not relay for peers
-    tel2 = Telemetry(TelemetrySettings(listen=(), connect=(endpoint(port),), key_prefix="attctl/4",
+    tel2 = Telemetry(TelemetrySettings(listen=(), connect=(ep,), key_prefix="attctl/4",
                                        state_hz=10.0)).open()
     closer.append(tel2)
     connect_probe(tel2, sink)
@@ -182,12 +186,13 @@ def test_every_call_when_state_hz_zero_and_time_reset(port: int, closer: list) -
     assert [s["seq"] for s in sink.of("attctl/4/state")] == [0, 2, 3, 5]
 
 
-def test_loop_status_events_truth_and_config_query(port: int, closer: list) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/2")).open()
+def test_loop_status_events_truth_and_config_query(closer: list) -> None:
+    tel = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/2")).open()
     closer.append(tel)
-    sitl = Telemetry(TelemetrySettings(listen=(), connect=(endpoint(port),), key_prefix="sitl/2")).open()
+    ep = bound(tel)
+    sitl = Telemetry(TelemetrySettings(listen=(), connect=(ep,), key_prefix="sitl/2")).open()
     closer.append(sitl)
-    sink = Sink([endpoint(port)], key="**")
+    sink = Sink([ep], key="**")
     closer.append(sink)
     connect_probe(tel, sink)
     connect_probe(sitl, sink)
@@ -242,7 +247,9 @@ def test_loop_status_events_truth_and_config_query(port: int, closer: list) -> N
 
 
 def test_unreachable_connect_and_failing_listen_never_raise(closer: list) -> None:
-    dead = endpoint(free_port())
+    held = refusing_tcp_socket()  # bound, not listening: connections are refused, and the port stays ours
+    closer.append(held)
+    dead = endpoint(held.getsockname()[1])
     sample = make_sample(0.0, 0)
 
     logs: list[str] = []
@@ -276,14 +283,15 @@ def test_unreachable_connect_and_failing_listen_never_raise(closer: list) -> Non
     assert not Telemetry(TelemetrySettings(enabled=False)).open().active
 
 
-def test_session_failure_at_runtime_turns_telemetry_off(port: int, closer: list) -> None:
+def test_session_failure_at_runtime_turns_telemetry_off(closer: list) -> None:
     logs: list[str] = []
-    hub = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/1", state_hz=0.0)).open()
+    hub = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/1", state_hz=0.0)).open()
     closer.append(hub)
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/2", state_hz=0.0),
+    ep = bound(hub)
+    tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/2", state_hz=0.0),
                     log=logs.append).open()
     closer.append(tel)
-    sink = Sink([endpoint(port)])
+    sink = Sink([ep])
     closer.append(sink)
     connect_probe(tel, sink)
 
@@ -302,9 +310,9 @@ def test_session_failure_at_runtime_turns_telemetry_off(port: int, closer: list)
     tel.publish_event("still fine")
 
 
-def test_close_is_idempotent_bounded_and_flushes(port: int) -> None:
-    tel = Telemetry(TelemetrySettings(listen=(endpoint(port),), key_prefix="attctl/5", state_hz=0.0)).open()
-    sink = Sink([endpoint(port)])
+def test_close_is_idempotent_bounded_and_flushes() -> None:
+    tel = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/5", state_hz=0.0)).open()
+    sink = Sink([bound(tel)])
     try:
         connect_probe(tel, sink)
         for k in range(200):
@@ -396,16 +404,19 @@ class Feeder:
         self.thread.join(5.0)
 
 
-def test_listen_in_use_fallback_one_subscriber_and_cli_see_both(port: int, closer: list) -> None:
-    ep = endpoint(port)
+def test_listen_in_use_fallback_one_subscriber_and_cli_see_both(closer: list) -> None:
     logs: list[str] = []
-    v1 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/1", state_hz=0.0), log=logs.append).open()
+    v1 = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/1", state_hz=0.0),
+                   log=logs.append).open()
     closer.append(v1)
+    ep = bound(v1)  # vehicle 1 holds the port; vehicle 2 is told to listen there too
     v2 = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/2", state_hz=0.0), log=logs.append).open()
     closer.append(v2)
     assert v1.active and v2.active
+    assert v1.endpoints == {"listen": [ep], "connect": []}
     assert len(logs) == 1 and ep in logs[0] and "connecting to it" in logs[0]
-    assert ep in v2.endpoints["connect"] and v2.endpoints["listen"] == ["tcp/127.0.0.1:0"]
+    # it connects to vehicle 1 and listens on another OS-chosen port of the same address (as bound)
+    assert ep in v2.endpoints["connect"] and bound(v2) != ep and len(v2.endpoints["listen"]) == 1
 
     procs = [cli("--connect", ep, "--json", "--count", "60", "--duration", "15"),
              cli("--connect", ep, "--count", "60", "--duration", "15"),
@@ -448,8 +459,12 @@ def test_listen_in_use_fallback_one_subscriber_and_cli_see_both(port: int, close
         assert float(cols[1]) > 0 and int(cols[-1]) > 0
 
 
-def test_cli_client_waits_for_router_then_receives_and_queries(port: int, closer: list) -> None:
-    ep = endpoint(port)
+def test_cli_client_waits_for_router_then_receives_and_queries(closer: list) -> None:
+    # The client starts before anything answers at its endpoint: a port this test holds, refusing
+    # connections until the publisher (listening on an OS-chosen port) is up, then relaying to it.
+    late = LateTcpListener()
+    closer.append(late)
+    ep = late.endpoint
     proc = cli("--mode", "client", "--connect", ep, "--json", "--count", "5", "--duration", "30")
     try:
         first_err: list[str] = []
@@ -459,14 +474,16 @@ def test_cli_client_waits_for_router_then_receives_and_queries(port: int, closer
         assert first_err and "waiting for a zenoh router/peer" in first_err[0]
         time.sleep(1.2)
         assert proc.poll() is None
-        tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/9", state_hz=0.0)).open()
+        tel = Telemetry(TelemetrySettings(listen=(ANY_PORT,), key_prefix="attctl/9", state_hz=0.0)).open()
         closer.append(tel)
+        late.forward_to(int(bound(tel).rsplit(":", 1)[1]))  # something answers at ep now
         tel.set_config_provider(lambda: {"law": "cbsc"})
         feeder = Feeder([tel], hz=50.0)
         closer.append(feeder)
         rc, out, err = finish(proc, 35.0)
         assert rc == 0, err
         assert "waiting" not in err  # said once only
+        assert late.relayed >= 1  # it came through the endpoint it was told, once something answered there
         assert len(out.splitlines()) == 5
         assert all(json.loads(ln)["key"].startswith("attctl/9/") for ln in out.splitlines())
 

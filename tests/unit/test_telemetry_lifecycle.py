@@ -1,27 +1,34 @@
 """The telemetry publisher's life cycle: the constructor does no I/O, `open()` does, `close()` is always safe.
 
 Real zenoh sessions on loopback with explicit endpoints and multicast scouting off; every wait is on an
-event or a condition with a generous bound, never a fixed sleep.
+event or a condition with a generous bound, never a fixed sleep. Publishers listen on port 0 and report the
+port zenoh bound (`Telemetry.endpoints`); the kernel's view of this process's listening sockets
+(`procs.listening_tcp_ports`) checks that report and that nothing listens before `open()`.
 """
 
 from __future__ import annotations
 
 import errno
+import os
 import socket
 import threading
 import time
 from collections.abc import Callable
 
-import pytest
 import zenoh
+from testkit import refusing_tcp_socket
 
-from attctl.telemetry import Telemetry, TelemetrySettings, zenoh_config_json
+from attctl import procs
+from attctl.telemetry import EPHEMERAL_LOOPBACK, Telemetry, TelemetrySettings, zenoh_config_json
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def listening() -> set[int]:
+    """The TCP ports this process listens on (the kernel's view)."""
+    return set(procs.listening_tcp_ports(os.getpid()))
+
+
+def port_of(ep: str) -> int:
+    return int(ep.rsplit(":", 1)[1])
 
 
 def port_taken(port: int) -> bool:
@@ -56,16 +63,14 @@ def until(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
 
 
 def test_constructor_opens_nothing_until_open() -> None:
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
+    before = listening()
     logs: list[str] = []
-    tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/8", state_hz=0.0), log=logs.append)
+    tel = Telemetry(TelemetrySettings(listen=(EPHEMERAL_LOOPBACK,), key_prefix="attctl/8", state_hz=0.0),
+                    log=logs.append)
     try:
         # built, not opened: no listener, no session, no thread, publishing is a silent no-op
         assert not tel.active and tel.endpoints == {"listen": [], "connect": []}
-        assert not port_taken(port)
-        with pytest.raises(zenoh.ZError):
-            zenoh_client(ep).close()
+        assert listening() - before == set()
         assert telemetry_threads("attctl/8") == []
         tel.publish_state(0.0, {"t": 0.0})
         tel.publish_event("not yet")
@@ -74,7 +79,10 @@ def test_constructor_opens_nothing_until_open() -> None:
         assert logs == []
 
         assert tel.open() is tel
-        assert tel.active and tel.endpoints["listen"] == [ep]
+        [ep] = tel.endpoints["listen"]  # the locator zenoh bound, not the configured port 0
+        port = port_of(ep)
+        assert tel.active and ep == f"tcp/127.0.0.1:{port}" and port > 0
+        assert listening() - before == {port}  # the one new listener is the one reported
         assert port_taken(port)
         assert len(telemetry_threads("attctl/8")) == 1
         tel.open()  # idempotent: one session, one thread
@@ -100,12 +108,13 @@ def test_constructor_opens_nothing_until_open() -> None:
 
 
 def test_close_is_safe_without_open_and_open_after_close_does_nothing() -> None:
-    port = free_port()
-    tel = Telemetry(TelemetrySettings(listen=(f"tcp/127.0.0.1:{port}",), key_prefix="attctl/9"))
+    before = listening()
+    tel = Telemetry(TelemetrySettings(listen=(EPHEMERAL_LOOPBACK,), key_prefix="attctl/9"))
     tel.close()
     tel.close()
     assert tel.open() is tel and not tel.active
-    assert not port_taken(port) and telemetry_threads("attctl/9") == []
+    assert tel.endpoints == {"listen": [], "connect": []}
+    assert listening() - before == set() and telemetry_threads("attctl/9") == []
 
     disabled = Telemetry(TelemetrySettings(enabled=False, key_prefix="attctl/12"))
     assert not disabled.open().active and telemetry_threads("attctl/12") == []
@@ -114,7 +123,8 @@ def test_close_is_safe_without_open_and_open_after_close_does_nothing() -> None:
 
 def test_open_failure_warns_and_leaves_it_off() -> None:
     logs: list[str] = []
-    dead = f"tcp/127.0.0.1:{free_port()}"
+    held = refusing_tcp_socket()  # nothing answers there, and the port stays ours
+    dead = f"tcp/127.0.0.1:{held.getsockname()[1]}"
     tel = Telemetry(TelemetrySettings(mode="client", connect=(dead,), key_prefix="attctl/10"), log=logs.append)
     assert logs == []  # the constructor tried nothing
     tel.open()  # never raises
@@ -122,13 +132,15 @@ def test_open_failure_warns_and_leaves_it_off() -> None:
         assert not tel.active and len(logs) == 1 and logs[0].startswith("telemetry off:")
         assert telemetry_threads("attctl/10") == []
         tel.publish_state(0.0, {"t": 0.0})
+        assert tel.endpoints == {"listen": [], "connect": []}
     finally:
         tel.close()
+        held.close()
 
 
 def test_with_block_opens_and_closes() -> None:
-    port = free_port()
-    with Telemetry(TelemetrySettings(listen=(f"tcp/127.0.0.1:{port}",), key_prefix="attctl/11")) as tel:
+    with Telemetry(TelemetrySettings(listen=(EPHEMERAL_LOOPBACK,), key_prefix="attctl/11")) as tel:
+        port = port_of(tel.endpoints["listen"][0])
         assert tel.active and port_taken(port)
     assert not tel.active
     assert until(lambda: not port_taken(port))

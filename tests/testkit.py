@@ -75,6 +75,14 @@ class Harness:
             child.wait_ready()
         return child
 
+    def telemetry(self, *args: str, name: str = "telemetry", ready: bool = True) -> procs.Child:
+        """`attctl telemetry ARGS` (subscriber, --mcap recorder, --foxglove bridge); with `ready`, waits for
+        its ready line (`child.ready`: "zenoh_listen" as bound, "zenoh_connect", "foxglove", "mcap")."""
+        child = self.group.start(name, procs.python_argv("attctl", "telemetry", *args), cwd=ROOT)
+        if ready:
+            child.wait_ready()
+        return child
+
     def gcs(self, source_system: int = 255, talk_to: int | None = None, **kw: Any) -> Any:
         """A pymavlink ground station on its own OS-chosen UDP port (`gcs_port(m)`), as QGC/MAVProxy
         listen where a vehicle sends. With `talk_to`, it also sends to that port (a daemon's local GCS

@@ -6,8 +6,11 @@
 - `--foxglove`: a WebSocket client speaking the Foxglove protocol (subprotocol foxglove.sdk.v1) gets
   serverInfo, an advertise per key as vehicles appear, and the messages it subscribed to.
 
-Zenoh endpoints are explicit (a free loopback tcp port), multicast scouting off; the WebSocket server binds
-port 0 and reports it on its ready line. Every wait is bounded; processes are killed in `finally`.
+Zenoh endpoints are explicit loopback tcp endpoints, multicast scouting off. Whoever listens binds port 0
+and reports the port it got: `attctl telemetry --listen tcp/127.0.0.1:0` on its ready line (`zenoh_listen`),
+an in-process `Telemetry` in `endpoints`; the WebSocket server binds port 0 and reports it on its ready
+line too. Children run under the `harness` fixture (attctl.procs): every wait is bounded, every child is
+stopped at teardown.
 """
 
 from __future__ import annotations
@@ -17,35 +20,44 @@ import math
 import re
 import signal
 import struct
-import sys
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
+from testkit import PY, ROOT, Harness, zenoh_endpoint
+
+from attctl.telemetry import EPHEMERAL_LOOPBACK, Telemetry, TelemetrySettings
 
 pytest.importorskip("mcap")
-sys.path.insert(0, str(Path(__file__).parent))
-from daemon_harness import PY, ROOT, Proc, free_tcp_port, free_udp_port, start_daemon, start_sitl  # noqa: E402
-
-from attctl.telemetry import Telemetry, TelemetrySettings  # noqa: E402
 from attctl.telemetry.recording import FLUSH_S, read_mcap  # noqa: E402
 from attctl.telemetry.schemas import schema_for  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
 
-def telemetry_cli(tmp: Path, *args: str, name: str = "telemetry") -> Proc:
-    return Proc([PY, "-m", "attctl", "telemetry", *args], tmp / f"{name}.log")
+def wait_for_key(ep: str, key: str, timeout: float) -> bool:
+    """Whether a sample on `key` arrives within `timeout` s at a zenoh client connected to `ep`."""
+    import threading
+
+    import zenoh
+
+    from attctl.telemetry import zenoh_config_json
+
+    seen = threading.Event()
+    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", [], [ep], False, True))) as session:
+        session.declare_subscriber(key, lambda _s: seen.set())
+        return seen.wait(timeout)
 
 
-def wait_until(cond, timeout: float, poll: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(poll)
-    return cond()
+def listening_publisher(key_prefix: str) -> tuple[Telemetry, str]:
+    """An in-process publisher listening on an OS-chosen loopback port: (publisher, the endpoint it bound)."""
+    tel = Telemetry(TelemetrySettings(listen=(EPHEMERAL_LOOPBACK,), key_prefix=key_prefix, state_hz=0.0),
+                    log=print).open()
+    assert tel.active, "telemetry did not open"
+    [ep] = [loc for loc in tel.endpoints["listen"] if loc.startswith("tcp/127.0.0.1:")]
+    assert not ep.endswith(":0"), ep
+    return tel, ep
 
 
 def state_sample(t: float, seq: int) -> dict:
@@ -80,33 +92,28 @@ def declared(schema: dict, payload: dict, where: str) -> None:
 # ------------------------------------------------------------------------------------------------ MCAP
 
 
-def test_real_flight_recorded_to_mcap_and_read_back(tmp_path: Path) -> None:
+def test_real_flight_recorded_to_mcap_and_read_back(tmp_path: Path, harness: Harness) -> None:
     from mcap.reader import make_reader
 
-    zport = free_tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
     out = tmp_path / "flight.mcap"
-    procs: list[Proc] = []
-    try:
-        # the recorder listens first, so that it sees the whole flight (the daemon connects to it)
-        rec = telemetry_cli(tmp_path, "--mcap", str(out), "--listen", ep, name="recorder")
-        procs.append(rec)
-        assert rec.wait_for("mcap: recording attctl/** to", 30), rec.text()
-        sim = free_udp_port()
-        sitl = start_sitl(tmp_path, sim, "sim.speed=max", "sim.duration=3")
-        procs.append(sitl)
-        daemon = start_daemon(tmp_path, sim, free_udp_port(), "mode=TRAJECTORY", "safety.auto_arm=true",
-                              "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]",
-                              "telemetry.state_hz=100", extra=["--duration", "120"])
-        procs.append(daemon)
-        sitl.p.wait(120)  # lockstep: the SITL stops by itself at sim time 3 s
-        assert sitl.p.returncode == 0, sitl.text()[-2000:]
-        assert daemon.interrupt(15) == 0, daemon.text()[-2000:]
-        rec.p.send_signal(signal.SIGTERM)  # a clean close: summary and footer
-        assert rec.p.wait(30) == 0, rec.text()[-2000:]
-    finally:
-        for p in procs:
-            p.close()
+    # the recorder listens first (on an OS-chosen port, reported on its ready line), so that it sees the
+    # whole flight (the daemon connects to it)
+    rec = harness.telemetry("--mcap", str(out), "--listen", EPHEMERAL_LOOPBACK, name="recorder")
+    assert rec.wait_for("mcap: recording attctl/** to", 30), rec.text()
+    ep = zenoh_endpoint(rec)
+    assert rec.ready["mcap"] == str(out) and rec.ready["zenoh_listen"] == [ep]
+    sitl = harness.sitl("sim.speed=max", "sim.duration=3")
+    daemon = harness.daemon(sitl, None, "mode=TRAJECTORY", "safety.auto_arm=true",
+                            "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]",
+                            "telemetry.state_hz=100", extra=["--duration", "120"])
+    sitl.wait(120)  # lockstep: the SITL stops by itself at sim time 3 s
+    assert sitl.returncode == 0, sitl.text()[-2000:]
+    # `loop` is published once a second of wall time, and at full speed the flight may take less: keep
+    # the daemon until a loop sample has been seen (on the endpoint its ready line reports) before stopping it
+    assert wait_for_key(zenoh_endpoint(daemon), "attctl/1/loop", 30), daemon.text()[-2000:]
+    assert daemon.stop(15) == 0, daemon.text()[-2000:]
+    rec.send_signal(signal.SIGTERM)  # a clean close: summary and footer
+    assert rec.wait(30) == 0, rec.text()[-2000:]
     text = rec.text()
     n_said = int(re.search(r"mcap: \S+: (\d+) messages on (\d+) channels", text).group(1))
 
@@ -166,18 +173,16 @@ def test_real_flight_recorded_to_mcap_and_read_back(tmp_path: Path) -> None:
     assert png.read_bytes().startswith(b"\x89PNG")
 
 
-def test_sigkilled_recorder_file_reads_to_its_last_chunk(tmp_path: Path) -> None:
+def test_sigkilled_recorder_file_reads_to_its_last_chunk(tmp_path: Path, harness: Harness) -> None:
     from mcap.reader import make_reader
     from mcap.records import Chunk, Footer
     from mcap.stream_reader import StreamReader
 
-    zport = free_tcp_port()
-    ep = f"tcp/127.0.0.1:{zport}"
     out = tmp_path / "cut.mcap"
-    tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/5", state_hz=0.0), log=print).open()
+    tel, ep = listening_publisher("attctl/5")
     assert tel.active
-    rec = telemetry_cli(tmp_path, "--mcap", str(out), "--connect", ep, name="recorder")
     try:
+        rec = harness.telemetry("--mcap", str(out), "--connect", ep, name="recorder")
         assert rec.wait_for("mcap: recording", 30), rec.text()
         seq = 0
         sizes: list[int] = []
@@ -194,10 +199,9 @@ def test_sigkilled_recorder_file_reads_to_its_last_chunk(tmp_path: Path) -> None
             time.sleep(0.005)
         assert len(sizes) >= 5, sizes
         killed_ns = time.time_ns()
-        rec.p.send_signal(signal.SIGKILL)
-        rec.p.wait(10)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait(10)
     finally:
-        rec.close()
         tel.close()
 
     # no summary, no footer: the seeking reader cannot open it (whatever mcap raises for that)
@@ -224,15 +228,14 @@ def test_sigkilled_recorder_file_reads_to_its_last_chunk(tmp_path: Path) -> None
 
 
 @pytest.mark.parametrize("how", ["SIGINT", "duration"])
-def test_recorder_closes_cleanly(tmp_path: Path, how: str) -> None:
+def test_recorder_closes_cleanly(tmp_path: Path, harness: Harness, how: str) -> None:
     from mcap.reader import make_reader
 
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     out = tmp_path / "rec.mcap"
-    tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/3", state_hz=0.0), log=print).open()
+    tel, ep = listening_publisher("attctl/3")
     extra = ["--duration", "4"] if how == "duration" else []
-    rec = telemetry_cli(tmp_path, "--mcap", str(out), "--connect", ep, *extra, name="recorder")
     try:
+        rec = harness.telemetry("--mcap", str(out), "--connect", ep, *extra, name="recorder")
         assert rec.wait_for("mcap: recording", 30), rec.text()
         k = 0
         end = time.monotonic() + 2.0
@@ -243,10 +246,9 @@ def test_recorder_closes_cleanly(tmp_path: Path, how: str) -> None:
             k += 1
             time.sleep(0.01)
         if how == "SIGINT":
-            rec.p.send_signal(signal.SIGINT)
-        assert rec.p.wait(30) == 0, rec.text()
+            rec.send_signal(signal.SIGINT)
+        assert rec.wait(30) == 0, rec.text()
     finally:
-        rec.close()
         tel.close()
     with open(out, "rb") as f:
         reader = make_reader(f)
@@ -260,17 +262,17 @@ def test_recorder_closes_cleanly(tmp_path: Path, how: str) -> None:
 # -------------------------------------------------------------------------------------------- Foxglove
 
 
-def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(tmp_path: Path) -> None:
+def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(harness: Harness) -> None:
     pytest.importorskip("foxglove")
     from websockets.sync.client import connect
 
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    tel = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="attctl/9", state_hz=0.0), log=print).open()
+    tel, ep = listening_publisher("attctl/9")
     tel2 = None
-    bridge = telemetry_cli(tmp_path, "--foxglove", "--foxglove-port", "0", "--connect", ep, name="bridge")
     try:
+        bridge = harness.telemetry("--foxglove", "--foxglove-port", "0", "--connect", ep, name="bridge")
         assert bridge.wait_for("foxglove: serving", 30), bridge.text()
         port = int(re.search(r"foxglove: serving \S+ on ws://127\.0\.0\.1:(\d+)", bridge.text()).group(1))
+        assert bridge.ready["foxglove"] == f"ws://127.0.0.1:{port}" and bridge.ready["zenoh_connect"] == [ep]
         with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
             assert ws.subprotocol == "foxglove.sdk.v1"
             info = json.loads(ws.recv(timeout=10))
@@ -324,11 +326,10 @@ def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(tmp_p
                              log=print).open()
             pump_until(lambda _g: "attctl/10/state" in channels, 30)
             assert channels["attctl/10/state"]["id"] != ch["id"]
-        bridge.p.send_signal(signal.SIGINT)
-        assert bridge.p.wait(30) == 0, bridge.text()
+        bridge.send_signal(signal.SIGINT)
+        assert bridge.wait(30) == 0, bridge.text()
         assert re.search(r"foxglove: \d+ messages forwarded on 2 channels", bridge.text()), bridge.text()
     finally:
-        bridge.close()
         tel.close()
         if tel2 is not None:
             tel2.close()

@@ -14,7 +14,8 @@
    offered, received, lost, and the latency zenoh `put` → WebSocket message received (one clock: both ends
    are in this process), p50/p99. The highest rate received without loss is reported.
 
-Loopback only (a free tcp port on 127.0.0.1 for zenoh, port 0 for the WebSocket), multicast scouting off.
+Loopback only (port 0 for zenoh, the port it bound read back from the session; port 0 for the WebSocket,
+reported on the bridge's ready line), multicast scouting off.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import socket
 import statistics
 import subprocess
 import sys
@@ -38,7 +38,13 @@ sys.path.insert(0, str(ROOT))
 
 from attctl.telemetry.encoding import encode_json  # noqa: E402
 from attctl.telemetry.recording import McapRecorder  # noqa: E402
-from attctl.telemetry.session import declare_json_publisher, open_session, zenoh_config_json  # noqa: E402
+from attctl.telemetry.session import (  # noqa: E402
+    EPHEMERAL_LOOPBACK,
+    declare_json_publisher,
+    listen_locators,
+    open_session,
+    zenoh_config_json,
+)
 from attctl.telemetry.sinks import decode  # noqa: E402
 
 RATES_HZ = (100, 500, 1000, 2000, 5000, 10000, 20000, 40000)
@@ -119,15 +125,9 @@ class Client(threading.Thread):
             self.error = exc
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def bridge_figures(phase_s: float) -> dict:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(zenoh_config_json("peer", [ep], [], False, True))
+    session = open_session(zenoh_config_json("peer", [EPHEMERAL_LOOPBACK], [], False, True))
+    ep = next(loc for loc in listen_locators(session, "peer") if loc.startswith("tcp/127.0.0.1:"))  # as bound
     pub = declare_json_publisher(session, "attctl/1/state")
     proc = subprocess.Popen([sys.executable, "-m", "attctl", "telemetry", "--foxglove", "--foxglove-port", "0",
                              "--connect", ep], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -13,7 +13,8 @@
    subscriber subprocess (this script with --subscriber) counts what arrives per phase. Reported per
    rate: offered, published, dropped at the queue, received; the highest rate received without loss.
 
-Loopback only (free tcp port on 127.0.0.1), multicast scouting off.
+Loopback only (the publisher binds port 0; the subscriber connects to the port it reports in
+`Telemetry.endpoints`), multicast scouting off.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -33,17 +33,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from attctl.core.laws import LawParams, Reference, make_law  # noqa: E402
+from attctl.core.laws import AttitudeState, LawParams, Reference, make_law  # noqa: E402
 from attctl.core.model import Airframe  # noqa: E402
-from attctl.telemetry import Telemetry, TelemetrySettings, zenoh_config_json  # noqa: E402
+from attctl.telemetry import EPHEMERAL_LOOPBACK, Telemetry, TelemetrySettings, zenoh_config_json  # noqa: E402
 
 RATES_HZ = (500, 1000, 2000, 5000, 10000, 20000, 40000)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def make_sample(t: float, seq: int, torque: np.ndarray, z1: np.ndarray, z2: np.ndarray,
@@ -125,7 +119,7 @@ def caller_cost(tel_every: Telemetry, tel_100: Telemetry, ticks: int) -> dict[st
                 t0 = time.perf_counter_ns()
                 angles = np.array([0.1 * np.sin(t), 0.05, -0.02])
                 rates = np.array([0.1 * np.cos(t), 0.0, 0.01])
-                out = law.step(t, angles, rates, ref)
+                out = law.step(t, AttitudeState(angles, rates), ref)
                 sample = make_sample(t, k, out.torque, out.z1, out.z2, angles, rates)
                 t1 = time.perf_counter_ns()
                 fn(t, sample)
@@ -188,16 +182,20 @@ def main() -> int:
     if args.subscriber:
         return subscriber(args.subscriber)
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
+    tel_every = Telemetry(TelemetrySettings(listen=(EPHEMERAL_LOOPBACK,), key_prefix="bench/1", state_hz=0.0)).open()
+    if not tel_every.active:
+        print("telemetry failed to open", file=sys.stderr)
+        tel_every.close()
+        return 1
+    ep = tel_every.endpoints["listen"][0]  # the port zenoh bound
     proc = subprocess.Popen([sys.executable, __file__, "--subscriber", ep], stdout=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)})
-    tel_every = tel_100 = None
+    tel_100 = None
     try:
         assert proc.stdout is not None
         if proc.stdout.readline().strip() != "ready":
             print("subscriber failed to start", file=sys.stderr)
             return 1
-        tel_every = Telemetry(TelemetrySettings(listen=(ep,), key_prefix="bench/1", state_hz=0.0)).open()
         tel_100 = Telemetry(TelemetrySettings(listen=("tcp/127.0.0.1:0",), connect=(ep,),
                                               key_prefix="bench/2", state_hz=100.0)).open()
         time.sleep(1.5)  # let the subscriber's session match the publishers

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from testkit import LateTcpListener, refusing_tcp_socket
+from testkit import Harness, LateTcpListener, refusing_tcp_socket, zenoh_endpoint
 
 from attctl import telemetry as tm
 from attctl.telemetry import Telemetry, TelemetrySettings
@@ -497,6 +497,22 @@ def test_cli_client_waits_for_router_then_receives_and_queries(closer: list) -> 
             proc.communicate()
 
 
+def test_cli_listening_on_port_0_reports_the_bound_endpoint_on_its_ready_line(harness: Harness,
+                                                                             closer: list) -> None:
+    """`attctl telemetry --listen tcp/127.0.0.1:0`: the ready line (stderr, JSON) carries the endpoint it
+    bound; a publisher connecting there reaches it."""
+    sub = harness.telemetry("--listen", ANY_PORT, "--json", "--count", "5", "--duration", "30", name="sub")
+    ep = zenoh_endpoint(sub)
+    assert sub.ready == {"key": "attctl/**", "zenoh_listen": [ep], "zenoh_connect": []}
+    tel = Telemetry(TelemetrySettings(listen=(), connect=(ep,), key_prefix="attctl/12", state_hz=0.0)).open()
+    closer.append(tel)
+    feeder = Feeder([tel], hz=50.0)
+    closer.append(feeder)
+    assert sub.wait(30) == 0, sub.text()
+    rows = [json.loads(ln) for ln in sub.text().splitlines() if ln.startswith('{"key":')]
+    assert len(rows) == 5 and all(r["key"].startswith("attctl/12/") for r in rows), sub.text()
+
+
 def test_cli_usage_errors() -> None:
     assert tm.main(["--key", "attctl/**/", "--duration", "1"]) == 2
     assert tm.main(["--count", "0"]) == 2
@@ -521,6 +537,8 @@ def test_sitl_publishes_truth_on_zenoh(harness) -> None:
         sitl = harness.sitl("sim.speed=1.0", "truth.zenoh=true", f"truth.zenoh_connect=[{ep}]", "sim.sysid=4")
         d = harness.daemon(sitl, None, "links.sysid=4", "mode=TRAJECTORY", "safety.auto_arm=true",
                            "telemetry.enabled=true", "telemetry.listen=[]", f"telemetry.connect=[{ep}]")
+        # both also listen (an OS-chosen loopback port each) and report the port they bound
+        assert len({ep, zenoh_endpoint(sitl), zenoh_endpoint(d)}) == 3
         end = time.monotonic() + 20
         while time.monotonic() < end and len(got) < 20:
             s = sub.try_recv()

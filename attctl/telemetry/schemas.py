@@ -75,8 +75,11 @@ _STATE = {
     "lyapunov": _obj("Lyapunov view of the laws it applies to (optional)", {
         "V": _vec(3, "V = ½ z1² + ½ z2² per axis (eq. 17)", "rad² + rad²/s², as the paper adds them"),
         "V_region": _num("largest V of the Lemma 2 convergence region", "as V"),
-        "in_region": {"type": "array", "items": {"type": "boolean"}, "description": "V inside the region, per axis"},
-        "T_s_bound": _num("settling-time bound", "s"),
+        "in_region": {"type": "array", "items": {"type": "boolean"}, "minItems": 3, "maxItems": 3,
+                      "description": "V inside the region, per axis"},
+        "t_entry_s": _vec(3, "time each axis first entered the region, since the monitor started (null: not yet;"
+                             " the whole field null while no axis has)", "s"),
+        "T_s_bound": _vec(3, "settling-time bound per axis", "s"),
     }),
 }
 

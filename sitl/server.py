@@ -265,9 +265,9 @@ class SitlServer:
                        f"speed {cfg.speed}, model {self.cfg.plant.model})\n")
         # The machine-readable line whoever started us waits for (ports bound, about to serve).
         tel = self.truth.telemetry  # truth.zenoh: the locators its Zenoh peer really listens on
+        zenoh_listen = tel.endpoints["listen"] if tel is not None else []
         self.log.write("sitl: ready " + json.dumps({"host": cfg.host, "port": self.port, "sysid": cfg.sysid,
-                                                    "mode": cfg.mode,
-                                                    "zenoh_listen": tel.endpoints["listen"] if tel else []}) + "\n")
+                                                    "mode": cfg.mode, "zenoh_listen": zenoh_listen}) + "\n")
         self.log.flush()
         now = time.monotonic()
         self._next_hb = now

@@ -7,6 +7,10 @@ advertises a channel the first time a key is seen (topic = the key, encoding jso
 from `schemas`) and logs the sample with log time = receive time; the SDK queues it per client
 (`BACKLOG` messages, the oldest dropped when a client is slow) and sends it from its own threads, so a
 write never waits for a client. `close()` stops the server.
+
+A client subscribing the instant a new channel is advertised can be refused with a status "Unknown
+channel ID: N": foxglove-sdk (0.30) queues the advertisement before it records the channel for that
+client. The channel is known a moment later; subscribing again succeeds (the tests' client does).
 """
 
 from __future__ import annotations

@@ -279,6 +279,12 @@ def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(harne
             assert info["op"] == "serverInfo" and info["name"] == "attctl"
             channels: dict[str, dict] = {}
             seq = 0
+            # foxglove-sdk queues a channel's advertisement before it records the channel for the client,
+            # so a subscribe sent the instant the advertisement arrives can be refused ("Unknown channel
+            # ID: N") when the server thread is preempted in between (seen under CPU load). The channel
+            # is known a moment later: a client subscribes again, as this one does (a few times at most).
+            subscribe: dict[int, str] = {}  # channel id -> its subscribe message
+            resubscribed: list[int] = []
 
             def pump_until(cond, timeout: float = 20.0) -> list:
                 """Publish state samples while reading the socket until cond(received) holds."""
@@ -298,6 +304,10 @@ def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(harne
                         doc = json.loads(msg)
                         if doc["op"] == "advertise":
                             channels.update({c["topic"]: c for c in doc["channels"]})
+                        m = re.fullmatch(r"Unknown channel ID: (\d+)", str(doc.get("message", "")))
+                        if doc["op"] == "status" and m and int(m.group(1)) in subscribe and len(resubscribed) < 5:
+                            resubscribed.append(int(m.group(1)))
+                            ws.send(subscribe[int(m.group(1))])
                     got.append(msg)
                 return got
 
@@ -307,10 +317,14 @@ def test_foxglove_websocket_client_gets_server_info_advertise_and_messages(harne
             assert ch["schemaName"] == "attctl.State"
             schema = json.loads(ch["schema"])
             assert schema["type"] == "object" and "attitude" in schema["properties"]
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 42, "channelId": ch["id"]}]}))
+            subscribe[ch["id"]] = json.dumps({"op": "subscribe", "subscriptions": [{"id": 42, "channelId": ch["id"]}]})
+            ws.send(subscribe[ch["id"]])
             got = pump_until(lambda g: sum(isinstance(m, bytes) for m in g) >= 20)
             data = [m for m in got if isinstance(m, bytes)]
-            assert len(data) >= 20
+            if resubscribed:
+                print(f"subscribed again after the SDK's 'Unknown channel ID' for channels {resubscribed}")
+            assert len(data) >= 20, ([m for m in got if isinstance(m, str)][:5], resubscribed, tel.stats(),
+                                     bridge.text()[-1500:])
             seqs = []
             for m in data:
                 op, sub_id, ts = struct.unpack_from("<BIQ", m)

@@ -30,8 +30,10 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 
-#: The ready line of `attctl sitl`, `attctl run` and `attctl telemetry` (group 1: the JSON object).
-READY_RE = re.compile(r"^(?:sitl: |\[attctl [^\]]*\] |attctl telemetry: )ready (\{.*\})[ \t]*$", re.MULTILINE)
+#: The ready line of `attctl sitl`, `attctl run` and `attctl telemetry` (group 1: the JSON object), or
+#: the daemon's under `--log-format json` (group 2: the log record, whose "msg" is "ready {...}").
+READY_RE = re.compile(r"^(?:(?:sitl: |\[attctl [^\]]*\] |attctl telemetry: )ready (\{.*\})"
+                      r'|(\{"ts": .*"msg": "ready \{.*\}"\}))[ \t]*$', re.MULTILINE)
 #: Wall seconds a child gets to print its ready line (generous: start-up imports numpy, zenoh, pymavlink).
 READY_TIMEOUT = 30.0
 #: How often the log file is read while waiting for a line.
@@ -241,7 +243,7 @@ class Child:
             if self.alive():
                 raise ChildTimeout(self, f"printed no ready line within {timeout:g} s")
             raise ChildExited(self, f"exited with code {self.returncode} before it was ready")
-        self.ready = json.loads(m.group(1))
+        self.ready = json.loads(m.group(1) if m.group(1) else json.loads(m.group(2))["msg"][len("ready "):])
         return self.ready
 
     def listening_tcp_ports(self) -> list[int]:

@@ -56,7 +56,7 @@ class Harness:
         return child
 
     def daemon(self, sim: procs.Child | int, gcs: Any = None, *sets: str, extra: list[str] | None = None,
-               name: str = "daemon", ready: bool = True) -> procs.Child:
+               name: str = "daemon", ready: bool = True, env: dict[str, str] | None = None) -> procs.Child:
         """`attctl run` sending to `sim` (a ready SITL child or a port) and to `gcs` (a ground station from
         `gcs()`, a port, or None: a socket held here); its offboard link goes to a socket held here.
         Local ports OS-chosen; telemetry off unless `sets` say otherwise. With `ready`, waits for its
@@ -70,7 +70,7 @@ class Harness:
             f"links.sim=udpout:127.0.0.1:{sim_port}", f"links.gcs=udpout:127.0.0.1:{gcs_target}",
             f"links.offboard=udpout:127.0.0.1:{off}", "links.gcs_local_port=0", "links.offboard_local_port=0",
             "telemetry.enabled=false", *sets]), *(extra or []))
-        child = self.group.start(name, argv, cwd=ROOT)
+        child = self.group.start(name, argv, cwd=ROOT, env=env)
         if ready:
             child.wait_ready()
         return child

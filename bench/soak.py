@@ -27,8 +27,10 @@ OS-chosen port (restarts come back on the same one), the zenoh peer here listens
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import socket
 import sys
 import tempfile
@@ -56,6 +58,31 @@ def _q(roll: float, pitch: float, yaw: float) -> list[float]:
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
     return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy]
+
+
+def proc_resources(pid: int) -> tuple[int, int]:
+    """(resident set size in kB, open file descriptors) of process `pid`, from /proc."""
+    rss = 0
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1])
+    return rss, len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def resource_trend(samples: list[tuple[float, int, int]]) -> dict:
+    """First / last / max RSS (kB) and fds, and the RSS slope (kB/min, least squares) over the second half
+    (after start-up and the first cycles have allocated what a flight needs)."""
+    if not samples:
+        return {}
+    t = np.array([s[0] for s in samples])
+    rss = np.array([s[1] for s in samples], dtype=float)
+    fds = [s[2] for s in samples]
+    half = t >= t[-1] / 2
+    slope = float(np.polyfit(t[half] / 60.0, rss[half], 1)[0]) if half.sum() >= 3 else None
+    return {"samples": len(samples), "rss_kb_first": int(rss[0]), "rss_kb_last": int(rss[-1]),
+            "rss_kb_max": int(rss.max()), "rss_kb_per_min_second_half": slope,
+            "fds_first": fds[0], "fds_last": fds[-1], "fds_max": max(fds), "fds_min": min(fds)}
 
 
 def _pct(values: list[float]) -> dict[str, float | None]:
@@ -106,6 +133,7 @@ class Soak:
         self.setpoint = [0.0, 0.0, 0.0]
         self.requested_mode = "HOLD"
         self.checks: dict[str, bool] = {}
+        self.resources: list[tuple[float, int, int]] = []  # (t s, daemon RSS kB, daemon open fds) every 5 s
         self.floods: list[tuple[float, float, int]] = []
 
     @staticmethod
@@ -210,11 +238,16 @@ class Soak:
             if self.status != ACTIVE:
                 raise RuntimeError("the daemon never became ACTIVE:\n" + d.text()[-2000:])
             t0 = time.monotonic()
+            next_res = 0.0
             while True:
                 now = time.monotonic()
                 t = now - t0
                 if t >= duration:
                     break
+                if t >= next_res and d.pid is not None:
+                    with contextlib.suppress(OSError):
+                        self.resources.append((t, *proc_resources(d.pid)))
+                    next_res = t + 5.0
                 cyc = int(t // CYCLE)
                 ct = t - cyc * CYCLE
 
@@ -346,6 +379,11 @@ class Soak:
             "every GCS silence → HOLD → OFFBOARD again": len(fb_hold) == len(self.fallbacks) == len(fb_res),
             "no handler errors": stats["counters"].get("gcs_handler_errors", 0) == 0,
         }
+        res = resource_trend(self.resources)
+        if res.get("rss_kb_per_min_second_half") is not None:
+            # flat: no steady growth once the flight is under way (allocator noise is a few hundred kB)
+            self.checks["daemon RSS flat (second half < 100 kB/min)"] = res["rss_kb_per_min_second_half"] < 100
+            self.checks["daemon fds flat (never above the first sample + 2)"] = res["fds_max"] <= res["fds_first"] + 2
         tlog_msgs = None
         if a.check_tlog:
             from pymavlink import mavutil
@@ -374,6 +412,7 @@ class Soak:
             "state_rows": len(t), "tlog_bytes": self.tlog.stat().st_size, "tlog_messages": tlog_msgs,
             "sitl_last_session": sc, "checks": self.checks,
             "setpoint_losses_logged": text.count("setpoint loss detected"),
+            "daemon_resources": res,
             "floods": [{"ticks": k, "nominal": round(nom), "datagrams_per_s": round(r)} for k, nom, r in flood_ticks],
         }
         return doc
@@ -413,6 +452,12 @@ def print_report(doc: dict) -> None:
     p(f"  SITL (last session): steps {sc.get('steps')}, actuator_in {sc.get('actuator_in')}, nonfinite_controls "
       f"{sc.get('nonfinite_controls')}, out_of_range_controls {sc.get('out_of_range_controls')}, "
       f"command_timeouts {sc.get('command_timeouts')}")
+    r = doc["daemon_resources"]
+    if r:
+        slope = r["rss_kb_per_min_second_half"]
+        p(f"  daemon RSS kB first/last/max {r['rss_kb_first']}/{r['rss_kb_last']}/{r['rss_kb_max']} "
+          f"(second half {_fmt(slope)} kB/min), fds first/last/min/max {r['fds_first']}/{r['fds_last']}/"
+          f"{r['fds_min']}/{r['fds_max']} ({r['samples']} samples, every 5 s)")
     for f in doc["floods"]:
         p(f"  flood at {f['datagrams_per_s']}/s: {f['ticks']} ticks recorded of {f['nominal']} nominal")
     for k, v in doc["checks"].items():

@@ -126,7 +126,8 @@ class AttitudeController:
 
     def update(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
                setpoint: Setpoint | None, armed: bool) -> TickOutput:
-        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4).
+        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4); the
+        Lyapunov certificate is `certify`'s.
 
         Disarmed: the law still runs (telemetry shows what it would do) but the rotors get 0 and the
         filter follows the measured attitude, so arming starts without a jump."""
@@ -135,10 +136,9 @@ class AttitudeController:
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
             self.counters["nonfinite_torque"] += 1
             u = _ZERO3
-        lyap = self.monitor.update(t, z1, z2) if self.monitor is not None else None
         if not armed:
             self.reset(state.angles, state.rates)
-            return TickOutput(ref, z1, z2, u, lyapunov=lyap)
+            return TickOutput(ref, z1, z2, u)
         if mode == "OFFBOARD" and setpoint is not None and setpoint.thrust is not None:
             thrust = setpoint.thrust * self.thrust_max
         else:
@@ -150,7 +150,15 @@ class AttitudeController:
             self.counters["nonfinite_output"] += 1  # never emitted
             c0 = c1 = c2 = c3 = 0.0
         c = (c0, c1, c2, c3)
-        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat, lyap)
+        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
+
+    def certify(self, t: float, out: TickOutput) -> TickOutput:
+        """`out` with the live Lyapunov certificate of its z1, z2 (eqs. 17–19, Lemma 2) at control time t (s),
+        for the laws the analysis covers; `out` itself otherwise. Kept out of `update` so the daemon sends
+        the commands first: the certificate does not change them."""
+        if self.monitor is None:
+            return out
+        return out._replace(lyapunov=self.monitor.update(t, out.z1, out.z2))
 
     def idle(self, last: TickOutput, armed: bool) -> TickOutput:
         """Outputs without a usable vehicle state (failsafe, no state yet): rotors at the configured idle

@@ -144,10 +144,12 @@ class Flight:
             assert c.mode_entry_t is not None
             out = self.controller.update(t, dt, AttitudeState(st.angles, st.rates), c.effective_mode,
                                          c.mode_entry_t, sp, c.armed)
+            self.sim.send_controls(now, t_us, out.controls, c.armed)
+            out = self.controller.certify(t, out)  # after the send: the certificate does not change the commands
         else:
             out = self.controller.idle(self.out, c.armed)
+            self.sim.send_controls(now, t_us, out.controls, c.armed)
         self.out = out
-        self.sim.send_controls(now, t_us, out.controls, c.armed)
         if out.lyapunov is not None and out.lyapunov.left:
             axes = ", ".join(("roll", "pitch", "yaw")[i] for i in out.lyapunov.left)
             self.events.emit(now, f"Lyapunov: {axes} left V<={out.lyapunov.V_region:.3g}", Severity.WARNING)

@@ -55,12 +55,25 @@ def daemon_stats(err_text: str) -> dict | None:
     return None
 
 
-def _count_lines(path: Path) -> int:
-    try:
-        with open(path, "rb") as f:
-            return f.read().count(b"\n")
-    except OSError:
-        return 0
+class LineCounter:
+    """Lines of a growing file, reading only what was appended since the last call (re-reading a 30 MB
+    state record every 50 ms would take a core from the very processes being measured)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.lines = 0
+
+    def __call__(self) -> int:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                chunk = f.read()
+        except OSError:
+            return self.lines
+        self.offset += len(chunk)
+        self.lines += chunk.count(b"\n")
+        return self.lines
 
 
 class ClosedLoop:
@@ -111,10 +124,10 @@ def lockstep_figures(runs: int, duration: float) -> dict[str, float]:
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
             loop = ClosedLoop(Path(tmp), ["sim.speed=max"], ["controller.rate_hz=1000"], duration)
             marks: list[tuple[float, int]] = []
+            rows = LineCounter(loop.csv)
 
-            def sample(_proc: procs.Child, _t: float, loop: ClosedLoop = loop,
-                       marks: list = marks) -> None:
-                marks.append((time.monotonic(), _count_lines(loop.csv)))
+            def sample(_proc: procs.Child, _t: float, rows: LineCounter = rows, marks: list = marks) -> None:
+                marks.append((time.monotonic(), rows()))
 
             err, serr = loop.run(sample)
             stats = daemon_stats(err)
@@ -136,10 +149,11 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
         loop = ClosedLoop(Path(tmp), ["sim.mode=realtime"],
                           ["controller.lockstep=false", f"controller.rate_hz={rate_hz}", *daemon_set], duration)
         cpu: list[tuple[float, float]] = []
+        rows = LineCounter(loop.csv)
 
         def sample(proc: procs.Child, t: float) -> None:
             c = _cpu_s(proc.pid)
-            if c is not None and _count_lines(loop.csv) > 1:
+            if c is not None and rows() > 1:
                 cpu.append((time.monotonic(), c))
 
         err, serr = loop.run(sample)

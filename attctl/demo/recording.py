@@ -48,26 +48,44 @@ class RecordTail:
             self.partial = data
             return 0
         body, self.partial = data[:cut + 1], data[cut + 1:]
-        lines = body.decode(errors="replace").splitlines()
-        if not self.idx and lines:
-            self.idx = {name: i for i, name in enumerate(lines[0].split(","))}
-            lines = lines[1:]
-        width = len(self.idx)
-        new = [r for r in (ln.split(",") for ln in lines if ln) if len(r) == width]  # whole rows only
-        if not new:
+        if not self.idx:  # the header line
+            head, _, body = body.partition(b"\n")
+            self.idx = {name: i for i, name in enumerate(head.decode(errors="replace").split(","))}
+        if not body:
             return 0
-        ia, isat = self.idx.get("armed", 2), self.idx.get("saturated", -1)
-        if self.t0 is None:
-            for r in new:
-                if r[ia] == "1":
-                    self.t0 = float(r[0])
-                    break
-        self.rows += len(new)
-        self.sat += sum(r[isat] == "1" for r in new)
+        # Counted on bytes, not split row by row: the demo reads ~10,000 rows per second of a lockstep
+        # flight on the cores the daemon and the SITL fly on. Rows are written whole (one write each).
+        width = len(self.idx)
+        n = body.count(b"\n")
+        last = body[body.rfind(b"\n", 0, len(body) - 1) + 1:].decode(errors="replace").rstrip("\n").split(",")
+        if len(last) != width:  # a malformed row: keep the whole ones only
+            body = b"".join(ln + b"\n" for ln in body.splitlines() if len(ln.split(b",")) == width)
+            if not body:
+                return 0
+            n = body.count(b"\n")
+            last = body[body.rfind(b"\n", 0, len(body) - 1) + 1:].decode(errors="replace").rstrip("\n").split(",")
+        self._count(body)
+        self.rows += n
         if self.first_wall is None:
             self.first_wall = time.monotonic()
-        self.last = new[-1]
-        return len(new)
+        self.last = last
+        return n
+
+    def _count(self, body: bytes) -> None:
+        """Saturated rows and the first armed row's time in `body` (whole rows)."""
+        width = len(self.idx)
+        isat = self.idx.get("saturated", width - 1)
+        if isat == width - 1:  # the last column: saturated rows end in ",1\n"
+            self.sat += body.count(b",1\n")
+        else:
+            self.sat += sum(ln.split(b",")[isat] == b"1" for ln in body.splitlines())
+        if self.t0 is None:
+            ia = self.idx.get("armed", 2)
+            for ln in body.splitlines():
+                r = ln.split(b",")
+                if r[ia] == b"1":
+                    self.t0 = float(r[0])
+                    break
 
     def sim_time(self) -> float:
         """Trajectory time of the newest row (s since arming), 0 before arming."""

@@ -48,9 +48,15 @@ class RollingStats:
         """{"p50", "p99", "max"} of the window (0 when empty)."""
         if self._n == 0:
             return {"p50": 0.0, "p99": 0.0, "max": 0.0}
-        w = self._buf[: self._n]
-        p50, p99 = np.percentile(w, [50, 99])
-        return {"p50": float(p50), "p99": float(p99), "max": float(w.max())}
+        n = self._n
+        w = self._buf[:n]
+        # numpy's default ("linear") percentile by partition: np.percentile's own path sorts through
+        # np.unique and imports numpy.ma on first use (~20 ms, a stall of the loop that first asks)
+        pos = [q * (n - 1) for q in (0.50, 0.99)]
+        kth = sorted({int(p) for p in pos} | {min(int(p) + 1, n - 1) for p in pos})
+        part = np.partition(w, kth)
+        p50, p99 = (float(part[int(p)] + (part[min(int(p) + 1, n - 1)] - part[int(p)]) * (p - int(p))) for p in pos)
+        return {"p50": p50, "p99": p99, "max": float(w.max())}
 
     def __len__(self) -> int:
         return self._n

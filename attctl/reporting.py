@@ -54,6 +54,7 @@ class Reporter:
         self.period_us = 1e6 / cfg.controller.rate_hz
         self.next_1hz = start + 1.0
         self.next_sim_hello = start
+        self._load = self._errors = 0
 
     # -- documents ------------------------------------------------------------------------------------------
 
@@ -90,11 +91,15 @@ class Reporter:
         return {"rate_hz": self.cfg.controller.rate_hz, "lockstep": self.flight.lockstep, **self.stats.doc(),
                 "state_age_ms": None if age is None else age * 1000.0}
 
-    def snapshot(self, now: float) -> Snapshot:
+    def snapshot(self, now: float, health: bool = True) -> Snapshot:
+        """What the streams report now; `health`: recompute the load and error count (else the last ones)."""
         fl = self.flight
         st, out, c = fl.state, fl.out, fl.commander
-        load = int(min(1000, self.stats.compute.summary()["p50"] / self.period_us * 1000))
-        errors = sum(v for k, v in self.counters().items() if "reject" in k or "refused" in k or "malformed" in k)
+        if health:  # SYS_STATUS's load and error count: not for every stream's snapshot
+            self._load = int(min(1000, self.stats.compute.summary()["p50"] / self.period_us * 1000))
+            self._errors = sum(v for k, v in self.counters().items()
+                               if "reject" in k or "refused" in k or "malformed" in k)
+        load, errors = self._load, self._errors
         return Snapshot(now - self.start, self.heartbeat_args(), st.angles if st else _ZERO3,
                         st.rates if st else _ZERO3, out.ref, out.thrust / self.thrust_max, out.controls,
                         out.torque_cmd, out.torque, healthy=c.failsafe is None and st is not None,
@@ -105,7 +110,7 @@ class Reporter:
 
     def send_stream(self, now: float, name: str, peer: Peer) -> None:
         """Stream `name` once, to one peer (MAV_CMD_REQUEST_MESSAGE)."""
-        for msg, args in build(name, self.snapshot(now)):
+        for msg, args in build(name, self.snapshot(now, health=name == "sys_status")):
             peer.reply(now, msg, *args)
 
     def status_changed(self, now: float) -> None:
@@ -118,7 +123,7 @@ class Reporter:
         """The GCS streams that are due, hellos to a silent vehicle, and the 1 Hz housekeeping."""
         due = self.scheduler.due(now, self.params.live.streams)
         if due:
-            snap = self.snapshot(now)
+            snap = self.snapshot(now, health="sys_status" in due)
             for name in due:
                 for msg, args in build(name, snap):
                     self.gcs.broadcast(now, msg, *args)

@@ -308,7 +308,11 @@ class Daemon:
             now = self.clock()
             if deadline_wall is not None and now >= deadline_wall:
                 break
-            timeout = min(next_house - now, 0.02 if clk is None else clk.next_deadline - now)
+            if clk is None:
+                timeout = min(next_house - now, 0.02)
+            else:  # housekeeping due in the last half period before a deadline waits for that tick
+                house_at = next_house if clk.next_deadline - next_house > 0.5 * clk.period else clk.next_deadline
+                timeout = min(house_at, clk.next_deadline) - now
             spin_first, spin_last = self._wait_policy(clk, now, max(0.0, timeout))
             hits = waiter.spin_hits
             ready = waiter.wait(timeout, spin_first, spin_last)
@@ -318,14 +322,17 @@ class Daemon:
                                   or now - self.sim.last_sent <= cfg.controller.lockstep_spin_us * 1e-6)
                 for st in self.sim.poll(now, fl.state_timeout()):
                     fl.on_state(st, now)
-            if clk is not None and now >= clk.next_deadline:
+            ticked = clk is not None and now >= clk.next_deadline
+            if ticked:
                 fl.on_deadline(now, clk)
                 now = self.clock()
             if gcs_fds.intersection(ready):
                 # real time: leave the next deadline alone; lockstep: the SITL waits for us, answer within ~2 ms
                 until = clk.next_deadline - 0.25 * clk.period if clk is not None else now + 0.002
                 self.receiver.handle(now, max(until, now + 50e-6))
-            if now >= next_house:
+            # real time: housekeeping (streams: up to ~0.2 ms) right after a tick or with half a period to
+            # spare, never just before a deadline (it would make that tick late)
+            if now >= next_house and (clk is None or ticked or clk.next_deadline - now > 0.5 * clk.period):
                 fl.check_state_age(now)
                 rep.side_outputs(now)
                 self.notifier.watchdog(now)

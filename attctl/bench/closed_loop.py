@@ -82,11 +82,14 @@ class ClosedLoop:
     The SITL binds an OS-chosen port and reports it; the daemon sends to it, and its GCS and offboard
     links send to sockets held here for the run."""
 
-    def __init__(self, workdir: Path, sitl_set: list[str], daemon_set: list[str], duration: float) -> None:
+    def __init__(self, workdir: Path, sitl_set: list[str], daemon_set: list[str], duration: float,
+                 others_cpus: set[int] | None = None) -> None:
         self.dir = workdir
         self.csv = workdir / "state.csv"
         self.sitl_set, self.daemon_set = sitl_set, daemon_set
         self.duration = duration
+        #: CPUs for the SITL and this process (the daemon's dedicated core kept free of them); None: anywhere
+        self.others_cpus = others_cpus
 
     def _daemon_argv(self, sim_port: int, gcs_port: int, off_port: int) -> list[str]:
         return procs.python_argv("attctl", "run", *procs.set_args([
@@ -104,14 +107,21 @@ class ClosedLoop:
                 port = sitl.wait_ready()["port"]
             except procs.ChildError as exc:
                 raise RuntimeError(f"SITL did not start: {exc}") from None
+            mine = os.sched_getaffinity(0)
+            if self.others_cpus and sitl.pid is not None:
+                os.sched_setaffinity(sitl.pid, self.others_cpus)
+                os.sched_setaffinity(0, self.others_cpus)
             gcs, off = group.udp_socket(), group.udp_socket()
             daemon = group.start("daemon", self._daemon_argv(port, procs.port_of(gcs), procs.port_of(off)))
             t0 = time.monotonic()
             limit = self.duration + 30.0
-            while daemon.alive() and time.monotonic() - t0 < limit:
-                if sample is not None:
-                    sample(daemon, time.monotonic() - t0)
-                time.sleep(0.05)
+            try:
+                while daemon.alive() and time.monotonic() - t0 < limit:
+                    if sample is not None:
+                        sample(daemon, time.monotonic() - t0)
+                    time.sleep(0.05)
+            finally:
+                os.sched_setaffinity(0, mine)
             if daemon.alive():
                 raise RuntimeError(f"daemon did not stop by itself within {limit:g} s")
         return daemon.text(), sitl.text()
@@ -143,11 +153,14 @@ def lockstep_figures(runs: int, duration: float) -> dict[str, float]:
     return {"ticks_per_s": tps, "realtime_factor_1khz": tps / 1000.0}
 
 
-def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] = ()) -> dict[str, Any]:
-    """The daemon's fixed-rate loop at rate_hz against the real-time SITL (extra daemon --set in `daemon_set`)."""
+def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] = (),
+                     others_cpus: set[int] | None = None) -> dict[str, Any]:
+    """The daemon's fixed-rate loop at rate_hz against the real-time SITL (extra daemon --set in `daemon_set`;
+    the SITL and the bench on `others_cpus` when given)."""
     with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
         loop = ClosedLoop(Path(tmp), ["sim.mode=realtime"],
-                          ["controller.lockstep=false", f"controller.rate_hz={rate_hz}", *daemon_set], duration)
+                          ["controller.lockstep=false", f"controller.rate_hz={rate_hz}", *daemon_set], duration,
+                          others_cpus)
         cpu: list[tuple[float, float]] = []
         rows = LineCounter(loop.csv)
 
@@ -179,18 +192,21 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
 
 
 def timing_figures(duration: float) -> dict[str, Any]:
-    """1 kHz real time in each `controller.timing` mode; `spin` pinned to the last CPU (a dedicated core)."""
+    """1 kHz real time in each `controller.timing` mode; `spin` on a dedicated core: the daemon pinned to the
+    last CPU, the SITL and the bench process kept on the others (as a companion computer would reserve one)."""
     from attctl.loop import TIMING_MODES
 
     out: dict[str, Any] = {}
     last_cpu = (os.cpu_count() or 1) - 1
     for mode in TIMING_MODES:
         extra = [f"controller.timing={mode}"]
+        others = None
         if mode == "spin" and last_cpu > 0:
             extra.append(f"controller.cpu_affinity=[{last_cpu}]")
-        fig = realtime_figures(1000, duration, tuple(extra))
+            others = set(range(last_cpu)) & os.sched_getaffinity(0) or None
+        fig = realtime_figures(1000, duration, tuple(extra), others)
         fig.pop("counters", None)
-        fig["settings"] = extra
+        fig["settings"] = extra + ([f"SITL and bench on CPUs {sorted(others)}"] if others else [])
         out[mode] = fig
     return out
 

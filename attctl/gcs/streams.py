@@ -146,21 +146,32 @@ def build(name: str, snap: Snapshot) -> list[Message]:
     return BUILDERS[name](snap)
 
 
+#: Phase offset between consecutive streams (s): streams whose periods are multiples of one another
+#: (20 / 100 / 200 / 1000 ms) would otherwise fall due on the same tick and be built and sent in one burst
+#: (measured: ~1 ms every 200 ms at the defaults, an overrun of a 1 kHz loop each time).
+STREAM_PHASE_S = 0.0023
+#: Streams built and sent per `due` call at most; the others stay due for the next call (the loop calls
+#: again at once in lockstep, on the next tick in real time), so no tick pays for every stream at once.
+STREAMS_PER_CALL = 2
+
+
 class StreamScheduler:
-    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off)."""
+    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off); streams start staggered."""
 
     def __init__(self, now: float = 0.0) -> None:
-        self.next_due = {sp.name: now for sp in STREAMS}
+        self.next_due = {sp.name: now + i * STREAM_PHASE_S for i, sp in enumerate(STREAMS)}
 
-    def due(self, now: float, rates: dict[str, float]) -> list[str]:
-        """The streams due at `now`; their next time is advanced by one period (re-phased after a stall)."""
+    def due(self, now: float, rates: dict[str, float], limit: int = STREAMS_PER_CALL) -> list[str]:
+        """Up to `limit` streams due at `now`, the most overdue first; their next time is advanced by one
+        period (re-phased after a stall). The others stay due."""
+        ready = sorted((self.next_due[name], name) for name, hz in rates.items()
+                       if hz > 0 and now >= self.next_due[name])
         out = []
-        for name, hz in rates.items():
-            if hz <= 0 or now < self.next_due[name]:
-                continue
+        for _, name in ready[:limit]:
             out.append(name)
-            nxt = self.next_due[name] + 1.0 / hz
-            self.next_due[name] = nxt if nxt > now else now + 1.0 / hz
+            period = 1.0 / rates[name]
+            nxt = self.next_due[name] + period
+            self.next_due[name] = nxt if nxt > now else now + period
         return out
 
     def next_time(self, rates: dict[str, float], default: float) -> float:

@@ -8,7 +8,8 @@ keeps the last N samples in a preallocated ring for p50/p99/max.
 
 `Waiter` is how the loop waits for its sockets: a bounded busy-poll (`spin_first`:
 catch a lockstep answer without paying the cross-process wake-up of a blocking
-call, ~80 µs here against ~7 µs spinning), a blocking `select` for the rest, and a
+call, ~80 µs here against ~7 µs spinning; it yields the CPU between polls, which costs
+nothing on an idle core and lets the peer run on a busy one), a blocking `select` for the rest, and a
 busy-wait before a real-time deadline (`spin_last`: the sleep's wake-up jitter
 never reaches the tick). `TIMING_MODES` are the real-time policies built on it.
 
@@ -126,14 +127,19 @@ class Waiter:
         self.spin_hits = 0  # waits answered while spinning first
         self.blocks = 0  # waits that had to block
 
-    def _spin(self, until: float) -> list[int]:
-        poll, clock = self._poll.poll, self.clock
+    def _spin(self, until: float, polite: bool) -> list[int]:
+        """Busy-poll until `until`; `polite`: yield the CPU between polls, so that whatever else is runnable
+        on it (the peer we wait for, on a busy machine) runs — it returns at once when nothing is. Not for
+        deadlines: a yield to another task can cost its whole time slice."""
+        poll, clock, yield_cpu = self._poll.poll, self.clock, os.sched_yield
         while True:
             ev = poll(0)
             if ev:
                 return [fd for fd, _ in ev]
             if clock() >= until:
                 return []
+            if polite:
+                yield_cpu()
 
     def wait(self, timeout: float, spin_first: float = 0.0, spin_last: float = 0.0) -> list[int]:
         """File descriptors readable within `timeout` s ([] when it passed): busy-poll for `spin_first` s,
@@ -141,7 +147,7 @@ class Waiter:
         start = self.clock()
         end = start + max(0.0, timeout)
         if spin_first > 0.0:
-            ready = self._spin(min(end, start + spin_first))
+            ready = self._spin(min(end, start + spin_first), True)
             if ready:
                 self.spin_hits += 1
                 return ready
@@ -155,7 +161,7 @@ class Waiter:
                 self.blocks += 1
                 return [s.fileno() for s in r]
         if spin_last > 0.0:
-            return self._spin(end)
+            return self._spin(end, False)
         return []
 
 

@@ -317,9 +317,8 @@ class Daemon:
             hits = waiter.spin_hits
             ready = waiter.wait(timeout, spin_first, spin_last)
             now = self.clock()
-            if sim_fd in ready:  # spin again while answers come within the window, even after a miss
-                self._spin_hit = (waiter.spin_hits > hits
-                                  or now - self.sim.last_sent <= cfg.controller.lockstep_spin_us * 1e-6)
+            if sim_fd in ready:  # answered while spinning: spin the full window next time
+                self._spin_hit = waiter.spin_hits > hits
                 for st in self.sim.poll(now, fl.state_timeout()):
                     fl.on_state(st, now)
             ticked = clk is not None and now >= clk.next_deadline

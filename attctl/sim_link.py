@@ -75,7 +75,6 @@ class SimLink:
         self._pack_heartbeat = enc.packer("heartbeat")
         self.link: mio.UdpLink | None = None
         self.counters: Counter[str] = Counter()
-        self.last_sent = -1e18  # monotonic time of our last datagram to the vehicle
         self._peer: tuple | None = None
         self._peer_seen = 0.0
         self._flags = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
@@ -208,7 +207,6 @@ class SimLink:
     def _send(self, now: float, pkt: bytes) -> None:
         assert self.link is not None
         self.link.send_remote(pkt, now)
-        self.last_sent = now
         if self.tap is not None:
             self.tap(pkt)
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import select
 import socket
 import struct
@@ -318,6 +319,7 @@ class SitlServer:
         end = time.monotonic() + window
         ready = poll_now(0)
         while not ready and time.monotonic() < end:
+            os.sched_yield()  # the daemon may be waiting for this CPU on a busy machine
             ready = poll_now(0)
         return bool(ready)
 
@@ -374,8 +376,6 @@ class SitlServer:
                 data, addr = recvfrom(4096)
             except OSError:  # timeout, interrupted, or ICMP port unreachable from a client that went away
                 continue
-            # an answer within the window (even one that came after a shorter spin) means: spin again
-            spin_hit = spin_hit or monotonic() - self._last_sent <= spin
             for t_us, controls, mode in self._actuators(data, addr):
                 if t_us != veh.t_us:
                     counters.stale_actuator += 1

@@ -10,7 +10,8 @@ peer in this process (explicit tcp endpoint on 127.0.0.1, scouting off) for the 
 A 40 s cycle, repeated until the time is up:
    0 s  TRAJECTORY (MAV_CMD_DO_SET_MODE)
    8 s  SET_ATTITUDE_TARGET stream at 50 Hz starts; 8.5 s OFFBOARD; a new random attitude every 2 s
-  16 s  GCS silence for 2 s (no setpoints, no heartbeats): expect OFFBOARD → HOLD, then back
+  16 s  GCS silence for 2 s (no setpoints, no heartbeats): expect OFFBOARD → HOLD (setpoint loss, as PX4);
+        18 s setpoints again, 18.5 s OFFBOARD requested again (the daemon does not resume it by itself)
   22 s  PARAM_SET ATC_K1=3, ATC_K2=3; 26 s back to 2; 28 s ATC_LAW=0 (CBSC); 29 s ATC_LAW=2 (NFTBSC)
   30 s  HOLD (command)
   33 s  SITL SIGKILLed; 34 s SITL restarted: expect the CRITICAL state-loss failsafe, then recovery
@@ -276,8 +277,12 @@ class Soak:
                     self.log(t, "GCS silent")
                 if due(18.0):
                     self.silent = False
-                    self.fallbacks[-1]["resume_sent"] = now
                     self.log(t, "GCS back")
+                if due(18.5):  # as PX4, the daemon does not resume OFFBOARD by itself: ask again
+                    self.set_mode(m, "OFFBOARD")
+                    if self.fallbacks:
+                        self.fallbacks[-1]["resume_sent"] = now
+                    self.log(t, "command OFFBOARD again")
                 if due(22.0):
                     self.param(m, "ATC_K1", 3.0)
                     self.param(m, "ATC_K2", 3.0)

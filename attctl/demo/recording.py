@@ -57,13 +57,13 @@ class RecordTail:
         # flight on the cores the daemon and the SITL fly on. Rows are written whole (one write each).
         width = len(self.idx)
         n = body.count(b"\n")
-        last = body[body.rfind(b"\n", 0, len(body) - 1) + 1:].decode(errors="replace").rstrip("\n").split(",")
+        last = _last_row(body)
         if len(last) != width:  # a malformed row: keep the whole ones only
             body = b"".join(ln + b"\n" for ln in body.splitlines() if len(ln.split(b",")) == width)
             if not body:
                 return 0
             n = body.count(b"\n")
-            last = body[body.rfind(b"\n", 0, len(body) - 1) + 1:].decode(errors="replace").rstrip("\n").split(",")
+            last = _last_row(body)
         self._count(body)
         self.rows += n
         if self.first_wall is None:
@@ -97,6 +97,11 @@ class RecordTail:
         if self.last is None or not self.idx:
             return [math.nan] * 3
         return [abs(float(self.last[self.idx[f"z1_{ch}"]])) for ch in CHANNELS]
+
+
+def _last_row(body: bytes) -> list[str]:
+    """The fields of the last row of `body` (whole rows, each ending in a newline)."""
+    return body[body.rfind(b"\n", 0, len(body) - 1) + 1:].decode(errors="replace").rstrip("\n").split(",")
 
 
 def load_record(path: Path) -> dict[str, np.ndarray]:

@@ -19,6 +19,7 @@ still failed, or a scheduler that cannot be reached or goes away, ends the study
 
 from __future__ import annotations
 
+import logging
 import time
 import uuid
 from typing import Any
@@ -62,8 +63,12 @@ def connect(scheduler: str | None, workers: int) -> tuple[Any, Any]:
     cluster of `workers` single-threaded worker processes on 127.0.0.1 when it is None."""
     distributed = _import_distributed()
     if scheduler is None:
+        # silence_logs: the throw-away cluster's own logging stays quiet below CRITICAL — at close, a worker
+        # whose heartbeat races the scheduler's shutdown logs a traceback (seen under load) though the study
+        # is complete; a failing task still reaches us through its future and is reported.
         cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           host="127.0.0.1", scheduler_port=0, dashboard_address=None)
+                                           host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                                           silence_logs=logging.CRITICAL)
         return distributed.Client(cluster, timeout=CONNECT_TIMEOUT_S), cluster
     try:
         client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT_S)

@@ -19,7 +19,9 @@ A 40 s cycle, repeated until the time is up:
         HEARTBEAT, REQUEST_DATA_STREAM) at N datagrams/s; ticks recorded in those windows are reported
 At the end: ticks, overruns, lateness p50/p99/max (daemon loop statistics over 4096-tick windows, sampled
 at 1 Hz over zenoh, and the final window), counters, failsafes and recovery times, setpoint-loss
-fallback latencies, the SITL's actuator checks, and state-record checks. Exit 0 when every check held.
+fallback latencies, the SITL's actuator checks, state-record checks, and the RSS and open file descriptors
+of the daemon (one process for the whole run: first / last / max and the slope over the second half) and of
+the SITL (sampled every 5 s; each restarted instance against the first). Exit 0 when every check held.
 
 Reuses the test harness (tests/testkit.py, on attctl.procs) for the processes and the GCS: the SITL binds an
 OS-chosen port (restarts come back on the same one), the zenoh peer here listens on an OS-chosen port.
@@ -86,6 +88,22 @@ def resource_trend(samples: list[tuple[float, int, int]]) -> dict:
             "fds_first": fds[0], "fds_last": fds[-1], "fds_max": max(fds), "fds_min": min(fds)}
 
 
+def sitl_resource_trend(samples: list[tuple[float, int, int, int]]) -> dict:
+    """The SITL's RSS (kB) and fds over its instances: the first sample, each instance's last sample (the first
+    instance's, and min / max over the others), and the fd range."""
+    if not samples:
+        return {}
+    last: dict[int, int] = {}
+    for _, n, rss, _ in samples:
+        last[n] = rss
+    first_n = samples[0][1]
+    others = [v for n, v in last.items() if n != first_n] or [last[first_n]]
+    fds = [s[3] for s in samples]
+    return {"samples": len(samples), "instances": len(last), "rss_kb_first": samples[0][2],
+            "rss_kb_last_first": last[first_n], "rss_kb_last_min": min(others), "rss_kb_last_max": max(others),
+            "fds_first": fds[0], "fds_min": min(fds), "fds_max": max(fds)}
+
+
 def _pct(values: list[float]) -> dict[str, float | None]:
     if not values:
         return {"median": None, "p99": None, "max": None}
@@ -135,6 +153,9 @@ class Soak:
         self.requested_mode = "HOLD"
         self.checks: dict[str, bool] = {}
         self.resources: list[tuple[float, int, int]] = []  # (t s, daemon RSS kB, daemon open fds) every 5 s
+        # (t s, SITL instance number, its RSS kB, its open fds) every 5 s: the SITL is killed and restarted
+        # every cycle, so each instance is compared with the first one at the same point of its life
+        self.sitl_resources: list[tuple[float, int, int, int]] = []
         self.floods: list[tuple[float, float, int]] = []
 
     @staticmethod
@@ -248,6 +269,9 @@ class Soak:
                 if t >= next_res and d.pid is not None:
                     with contextlib.suppress(OSError):
                         self.resources.append((t, *proc_resources(d.pid)))
+                    if sitl.pid is not None and sitl.alive():
+                        with contextlib.suppress(OSError):
+                            self.sitl_resources.append((t, self.sitl_n, *proc_resources(sitl.pid)))
                     next_res = t + 5.0
                 cyc = int(t // CYCLE)
                 ct = t - cyc * CYCLE
@@ -389,6 +413,11 @@ class Soak:
             # flat: no steady growth once the flight is under way (allocator noise is a few hundred kB)
             self.checks["daemon RSS flat (second half < 100 kB/min)"] = res["rss_kb_per_min_second_half"] < 100
             self.checks["daemon fds flat (never above the first sample + 2)"] = res["fds_max"] <= res["fds_first"] + 2
+        sres = sitl_resource_trend(self.sitl_resources)
+        if sres.get("instances", 0) >= 2:
+            self.checks["SITL RSS flat (each instance's last sample within 2 MB of the first instance's)"] = \
+                sres["rss_kb_last_max"] <= sres["rss_kb_last_first"] + 2048
+            self.checks["SITL fds flat (never above the first sample + 2)"] = sres["fds_max"] <= sres["fds_first"] + 2
         tlog_msgs = None
         if a.check_tlog:
             from pymavlink import mavutil
@@ -417,7 +446,7 @@ class Soak:
             "state_rows": len(t), "tlog_bytes": self.tlog.stat().st_size, "tlog_messages": tlog_msgs,
             "sitl_last_session": sc, "checks": self.checks,
             "setpoint_losses_logged": text.count("setpoint loss detected"),
-            "daemon_resources": res,
+            "daemon_resources": res, "sitl_resources": sres,
             "floods": [{"ticks": k, "nominal": round(nom), "datagrams_per_s": round(r)} for k, nom, r in flood_ticks],
         }
         return doc
@@ -463,6 +492,11 @@ def print_report(doc: dict) -> None:
         p(f"  daemon RSS kB first/last/max {r['rss_kb_first']}/{r['rss_kb_last']}/{r['rss_kb_max']} "
           f"(second half {_fmt(slope)} kB/min), fds first/last/min/max {r['fds_first']}/{r['fds_last']}/"
           f"{r['fds_min']}/{r['fds_max']} ({r['samples']} samples, every 5 s)")
+    r = doc.get("sitl_resources")
+    if r:
+        p(f"  SITL RSS kB first {r['rss_kb_first']}, last of the first instance {r['rss_kb_last_first']}, last of "
+          f"the others min/max {r['rss_kb_last_min']}/{r['rss_kb_last_max']}; fds first/min/max {r['fds_first']}/"
+          f"{r['fds_min']}/{r['fds_max']} ({r['instances']} instances, {r['samples']} samples)")
     for f in doc["floods"]:
         p(f"  flood at {f['datagrams_per_s']}/s: {f['ticks']} ticks recorded of {f['nominal']} nominal")
     for k, v in doc["checks"].items():

@@ -158,7 +158,7 @@ class AttitudeController:
         the commands first: the certificate does not change them."""
         if self.monitor is None:
             return out
-        return out._replace(lyapunov=self.monitor.update(t, out.z1, out.z2))
+        return TickOutput(*out[:-1], self.monitor.update(t, out.z1, out.z2))  # (faster than _replace)
 
     def idle(self, last: TickOutput, armed: bool) -> TickOutput:
         """Outputs without a usable vehicle state (failsafe, no state yet): rotors at the configured idle

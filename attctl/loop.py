@@ -19,6 +19,7 @@ on sim time; see attctl/service.py.
 
 from __future__ import annotations
 
+import array
 import os
 import select
 import socket
@@ -32,15 +33,19 @@ class RollingStats:
     """p50 / p99 / max of the last `size` samples (µs or any unit), no per-sample allocation."""
 
     def __init__(self, size: int = 4096) -> None:
-        self._buf = np.zeros(size)
+        # a C double array: a per-tick store costs a third of a numpy element store; numpy reads it in place
+        self._buf = array.array("d", bytes(8 * size))
+        self._size = size
         self._n = 0
         self._i = 0
         self.max_all = 0.0
 
     def add(self, value: float) -> None:
-        self._buf[self._i] = value
-        self._i = (self._i + 1) % len(self._buf)
-        if self._n < len(self._buf):
+        i = self._i
+        self._buf[i] = value
+        i += 1
+        self._i = 0 if i == self._size else i
+        if self._n < self._size:
             self._n += 1
         if value > self.max_all:
             self.max_all = value
@@ -50,7 +55,7 @@ class RollingStats:
         if self._n == 0:
             return {"p50": 0.0, "p99": 0.0, "max": 0.0}
         n = self._n
-        w = self._buf[:n]
+        w = np.frombuffer(self._buf, dtype=float, count=n)
         # numpy's default ("linear") percentile by partition: np.percentile's own path sorts through
         # np.unique and imports numpy.ma on first use (~20 ms, a stall of the loop that first asks)
         pos = [q * (n - 1) for q in (0.50, 0.99)]

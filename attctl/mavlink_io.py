@@ -17,6 +17,7 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import errno  # noqa: E402
+import select  # noqa: E402
 import socket  # noqa: E402
 import struct  # noqa: E402
 import time  # noqa: E402
@@ -202,6 +203,8 @@ class UdpLink:
         self.auto_peers = auto_peers
         self.send_errors = 0
         self.datagrams_in = 0
+        self._pending = select.poll()  # "another datagram waiting?" without a raised EAGAIN (a third of the cost)
+        self._pending.register(self.sock, select.POLLIN)
 
     @property
     def local_address(self) -> tuple:
@@ -213,9 +216,10 @@ class UdpLink:
     def recv(self, now: float, max_datagrams: int = 256) -> list[tuple[bytes, tuple]]:
         """Drain up to `max_datagrams` pending datagrams; `now` (s) marks peer liveness."""
         out = []
+        recvfrom, pending = self.sock.recvfrom, self._pending.poll
         for _ in range(max_datagrams):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
@@ -224,6 +228,8 @@ class UdpLink:
                 self.peers[addr] = now
             self.datagrams_in += 1
             out.append((data, addr))
+            if not pending(0):
+                break
         return out
 
     def add_peer(self, addr: tuple, now: float) -> None:

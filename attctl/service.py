@@ -132,6 +132,7 @@ class Daemon:
         self.telemetry = None
         self.notifier = Notifier()
         self._spin_hit = True  # the last lockstep answer arrived while spinning
+        self._lockstep_window = cfg.controller.lockstep_spin_us * 1e-6  # s
         self.running = True
         self.opened = False
         self.statustext_id = 0
@@ -169,6 +170,8 @@ class Daemon:
         self.gcs.open()
         if self.tlog_path:
             self.tlog = self.reporter.tlog = mio.TlogWriter(self.tlog_path)
+        else:
+            self.sim.tap = None  # nothing to record: the per-tick path skips the call
         if self.recorder is not None:
             self.recorder.open()
             self.reporter.recorder = self.recorder
@@ -280,10 +283,10 @@ class Daemon:
 
     def _wait_policy(self, clk: FixedRateClock | None, now: float, timeout: float) -> tuple[float, float]:
         """(spin_first, spin_last) for the next wait (attctl.loop.Waiter)."""
-        c = self.cfg.controller
         if clk is None:  # lockstep: spin for the answer while answers come fast; a paced run barely spins
-            window = c.lockstep_spin_us * 1e-6
+            window = self._lockstep_window
             return (window if self._spin_hit else min(window, 50e-6)), 0.0
+        c = self.cfg.controller
         if c.timing == "spin":
             return 0.0, timeout
         if c.timing == "hybrid":

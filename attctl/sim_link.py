@@ -25,6 +25,7 @@ from attctl.events import EventSink, Severity
 MAV = mio.MAV
 _ZERO12 = (0.0,) * 12
 _ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
+_ANGLE_LIMIT = math.pi + 1e-3  # rad: a reported angle beyond ±π (+ rounding) is not an attitude
 
 
 @dataclass(slots=True)
@@ -192,10 +193,12 @@ class SimLink:
     def _validated(self, ang: tuple[float, float, float], rates: tuple[float, float, float], t_us: int,
                    now: float) -> VehicleState | None:
         """A VehicleState when angles (rad) and rates (rad/s) are finite and in range; else None, counted."""
-        lim_a, lim_r = math.pi + 1e-3, self.max_rate
-        ok = all(math.isfinite(a) and abs(a) <= lim_a for a in ang) and \
-            all(math.isfinite(r) and abs(r) <= lim_r for r in rates)
-        if not ok:
+        lim_a, lim_r = _ANGLE_LIMIT, self.max_rate
+        a0, a1, a2 = ang
+        r0, r1, r2 = rates
+        # NaN fails every comparison, ±inf the bound: finite and in range in one test per value
+        if not (-lim_a <= a0 <= lim_a and -lim_a <= a1 <= lim_a and -lim_a <= a2 <= lim_a
+                and -lim_r <= r0 <= lim_r and -lim_r <= r1 <= lim_r and -lim_r <= r2 <= lim_r):
             self.counters["state_rejected"] += 1
             self.events.emit(now, "Vehicle state rejected (non-finite or out of range)", Severity.WARNING,
                              key="state_rejected", min_interval=2.0)

@@ -90,6 +90,11 @@ class SitlCounters:
 
 
 def _sanitise(values: Sequence[float], counters: SitlCounters) -> tuple[float, float, float, float]:
+    """The first four controls as floats in [0, 1]: NaN → 0 and ±inf / out-of-range clipped, each counted."""
+    if len(values) >= 4:
+        c0, c1, c2, c3 = values[0], values[1], values[2], values[3]
+        if 0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0:  # NaN fails
+            return (float(c0), float(c1), float(c2), float(c3))
     out = []
     for v in values[:4]:
         if v != v:  # NaN

@@ -123,8 +123,8 @@ class LyapunovMonitor:
     def reset(self) -> None:
         self._t0: float | None = None
         self._bound: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._entry: list[float | None] = [None, None, None]
-        self._was_in = [False, False, False]
+        self._entry: tuple[float | None, float | None, float | None] = (None, None, None)
+        self._was_in: tuple[bool, bool, bool] = (False, False, False)
         self._reported = [False, False, False]
 
     def update(self, t: float, z1: tuple[float, float, float], z2: tuple[float, float, float]) -> LyapunovSample:
@@ -134,17 +134,21 @@ class LyapunovMonitor:
             self._t0 = t
             self._bound = tuple(settle_bound(v, self.k1, self.k2, self.s, self.theta) if math.isfinite(v)
                                 else math.inf for v in V)  # type: ignore[assignment]
-        inside = (V[0] <= self.V_region, V[1] <= self.V_region, V[2] <= self.V_region)
+        vr = self.V_region
+        inside = (V[0] <= vr, V[1] <= vr, V[2] <= vr)
+        if inside == self._was_in:  # no axis crossed: an axis inside now was inside before and has its entry time
+            return LyapunovSample(V, vr, inside, self._entry, self._bound, ())
         left = []
+        entry = list(self._entry)
         for i in range(3):
-            if inside[i] and self._entry[i] is None:
-                self._entry[i] = t - self._t0
+            if inside[i] and entry[i] is None:
+                entry[i] = t - self._t0
             if self._was_in[i] and not inside[i] and not self._reported[i]:
                 left.append(i)  # once per axis until the next reset
                 self._reported[i] = True
-            self._was_in[i] = inside[i]
-        entry = (self._entry[0], self._entry[1], self._entry[2])
-        return LyapunovSample(V, self.V_region, inside, entry, self._bound, tuple(left))
+        self._entry = (entry[0], entry[1], entry[2])
+        self._was_in = inside
+        return LyapunovSample(V, vr, inside, self._entry, self._bound, tuple(left))
 
 
 def region_V_from_M(M: float, k1: float, k2: float, s: float, theta: float = 0.5) -> float:

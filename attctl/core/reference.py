@@ -72,7 +72,8 @@ class FilterParams:
 
 def _substeps(wn: float, dt: float) -> int:
     """Sub-steps that keep the semi-implicit Euler integration stable (ω_n·h ≤ 0.25)."""
-    return max(1, int(math.ceil(wn * dt / 0.25)))
+    n = math.ceil(wn * dt / 0.25)
+    return n if n > 1 else 1
 
 
 class SetpointFilter:
@@ -144,32 +145,38 @@ class ScalarFilter:
         rl, al = p.rate_limit, p.accel_limit
         n = _substeps(wn, dt)
         h = dt / n
-        c3, c2, c1 = wn**3, 3 * wn**2, 3 * wn
-        k_hi, k_lo = 3.0 * wn, -3.0 * wn
-        wrap = wrap_angle_scalar
-
-        def axis(tg: float, ff: float, ang: float, rate: float, acc: float) -> tuple[float, float, float]:
-            for _ in range(n):
-                err = wrap(tg - ang)
-                jerk = c3 * err + c2 * (ff - rate) - c1 * acc
-                hi = k_hi * (rl - rate)
-                hi = -al if hi < -al else (al if hi > al else hi)
-                lo = k_lo * (rl + rate)
-                lo = -al if lo < -al else (al if lo > al else lo)
-                acc = acc + h * jerk
-                acc = lo if acc < lo else (hi if acc > hi else acc)  # np.clip(x, lo, hi): max then min
-                rate = rate + h * acc
-                rate = -rl if rate < -rl else (rl if rate > rl else rate)
-                ang = wrap(ang + h * rate)
-            return ang, rate, acc
-
+        # the array form's coefficients, evaluated the same way: wn³, 3·wn², 3·wn, ±3.0·wn
+        k = (wn**3, 3 * wn**2, 3 * wn, 3.0 * wn, -3.0 * wn, rl, al, h, n)
         if target_rate is None:
             f0 = f1 = f2 = 0.0
         else:
-            f0, f1, f2 = (-rl if f < -rl else (rl if f > rl else f) for f in (float(v) for v in target_rate))
-        (a0, a1, a2), (r0, r1, r2), (c0, c1_, c2_) = self.angle, self.rate, self.accel
-        a0, r0, c0 = axis(float(target[0]), f0, a0, r0, c0)
-        a1, r1, c1_ = axis(float(target[1]), f1, a1, r1, c1_)
-        a2, r2, c2_ = axis(float(target[2]), f2, a2, r2, c2_)
-        self.angle, self.rate, self.accel = (a0, a1, a2), (r0, r1, r2), (c0, c1_, c2_)
+            f0, f1, f2 = float(target_rate[0]), float(target_rate[1]), float(target_rate[2])
+            f0 = -rl if f0 < -rl else (rl if f0 > rl else f0)
+            f1 = -rl if f1 < -rl else (rl if f1 > rl else f1)
+            f2 = -rl if f2 < -rl else (rl if f2 > rl else f2)
+        (a0, a1, a2), (r0, r1, r2), (c0, c1, c2) = self.angle, self.rate, self.accel
+        a0, r0, c0 = _filter_axis(k, float(target[0]), f0, a0, r0, c0)
+        a1, r1, c1 = _filter_axis(k, float(target[1]), f1, a1, r1, c1)
+        a2, r2, c2 = _filter_axis(k, float(target[2]), f2, a2, r2, c2)
+        self.angle, self.rate, self.accel = (a0, a1, a2), (r0, r1, r2), (c0, c1, c2)
         return Reference(self.angle, self.rate, self.accel)
+
+
+def _filter_axis(k: tuple, tg: float, ff: float, ang: float, rate: float, acc: float) -> tuple[float, float, float]:
+    """`ScalarFilter.update` on one axis: n sub-steps of h (s) from (ang rad, rate rad/s, acc rad/s²) towards
+    target tg (rad) with rate feed-forward ff (rad/s); `k` the coefficients `update` prepared."""
+    c3, c2, c1, k_hi, k_lo, rl, al, h, n = k
+    wrap = wrap_angle_scalar
+    for _ in range(n):
+        err = wrap(tg - ang)
+        jerk = c3 * err + c2 * (ff - rate) - c1 * acc
+        hi = k_hi * (rl - rate)
+        hi = -al if hi < -al else (al if hi > al else hi)
+        lo = k_lo * (rl + rate)
+        lo = -al if lo < -al else (al if lo > al else lo)
+        acc = acc + h * jerk
+        acc = lo if acc < lo else (hi if acc > hi else acc)  # np.clip(x, lo, hi): max then min
+        rate = rate + h * acc
+        rate = -rl if rate < -rl else (rl if rate > rl else rate)
+        ang = wrap(ang + h * rate)
+    return ang, rate, acc

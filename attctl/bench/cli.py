@@ -23,7 +23,8 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                    mode: lateness p50/p99/max (the daemon's final stats line; its window is its last 4096
                    ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime);
 - realtime_timing_1khz   the same at 1 kHz for each controller.timing mode (sleep / hybrid / spin; spin
-                   pinned to the last CPU);
+                   pinned to the last CPU), with `steal_ms`: per CPU, the time the hypervisor took from it
+                   during the run (/proc/stat; a stolen virtual CPU makes ticks late whatever the loop does);
 - tick_as_wired_us the daemon's tick as wired (Flight.tick: commander, controller, sim-link send), the same
                    figure as baseline.daemon_tick_us;
 - demo             `attctl demo --duration D --no-plots`: its flight's sim/wall factor and the command's
@@ -138,6 +139,7 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
                 meta["realtime_compute_us"][str(hz)] = rt.pop("compute_us")
                 meta.setdefault("realtime_counters", {})[str(hz)] = rt.pop("counters")
                 meta.setdefault("realtime_ticks", {})[str(hz)] = rt.pop("ticks")
+                meta.setdefault("realtime_steal_ms", {})[str(hz)] = rt.pop("steal_ms")
             realtime[str(hz)] = rt
         timing = attempt("real-time timing modes at 1 kHz", lambda: timing_figures(prof["timing_s"]))
         demo = attempt("attctl demo", lambda: demo_figure(prof["demo_s"]))

@@ -46,6 +46,24 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def steal_s() -> dict[str, float]:
+    """Time the hypervisor took from each CPU (s, since boot; "cpu" = all CPUs, "cpu0", "cpu1"...: the 8th
+    column of /proc/stat), {} where unreadable (not Linux). A virtual CPU stolen for longer than a control period
+    makes that tick late whatever the loop does: the real-time figures report it beside the overruns."""
+    out: dict[str, float] = {}
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if not line.startswith("cpu"):
+                    break
+                parts = line.split()
+                if len(parts) > 8:
+                    out[parts[0]] = int(parts[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return {}
+    return out
+
+
 def daemon_stats(err_text: str) -> dict | None:
     """The JSON of the daemon's final stats line (`stopped: rotors commanded to zero; {...}`), or None."""
     for line in reversed(err_text.splitlines()):
@@ -169,7 +187,9 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
             if c is not None and rows() > 1:
                 cpu.append((time.monotonic(), c))
 
+        steal0 = steal_s()
         err, serr = loop.run(sample)
+        steal1 = steal_s()
         stats = daemon_stats(err)
         if stats is None:
             raise RuntimeError(f"real-time {rate_hz} Hz: no final stats line from the daemon: " + err[-600:])
@@ -188,6 +208,8 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
             "ticks": ticks,
             "compute_us": {"median": comp.get("p50"), "p99": comp.get("p99"), "max": comp.get("max")},
             "counters": stats.get("counters", {}),
+            # hypervisor steal during the run per CPU, ms (jiffy resolution: 10 ms here)
+            "steal_ms": {c: round(1000.0 * (v - steal0[c]), 1) for c, v in steal1.items() if c in steal0},
         }
 
 

@@ -87,8 +87,10 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     for mode, rt in (doc.get("realtime_timing_1khz") or {}).items():
         if rt:
             cpu = rt.get("cpu_percent")
+            steal = rt.get("steal_ms") or {}
+            st = ", ".join(f"{c} {v:g}" for c, v in steal.items() if c != "cpu")
             out.append(f"{'1 kHz ' + mode:16} {_row3(rt['lateness_us'], '{:.0f}')} {rt['overruns_per_min']:>13.1f} "
-                       f"{'—' if cpu is None else f'{cpu:.1f}':>7}")
+                       f"{'—' if cpu is None else f'{cpu:.1f}':>7}" + (f"  hypervisor steal ms: {st}" if st else ""))
     tw = doc.get("tick_as_wired_us")
     if tw:
         out.append(f"daemon tick as wired: median {tw['median']:.1f} µs, p99 {tw['p99']:.1f} µs")

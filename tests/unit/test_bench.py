@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from attctl.bench import cli, measure, report
-from attctl.bench.closed_loop import STOP_MARK, daemon_stats, server_available
+from attctl.bench.closed_loop import STOP_MARK, daemon_stats, server_available, steal_s
 
 ROOT = Path(__file__).resolve().parents[2]
 SPREAD_KEYS = {"median", "p99", "max"}
@@ -47,6 +47,14 @@ def test_daemon_stats_line_is_parsed() -> None:
                                         "lateness_us": {"p50": 3.0, "p99": 9.0, "max": 11.0}}
     assert daemon_stats("no such line\n") is None
     assert daemon_stats(STOP_MARK + "{not json\n") is None
+
+
+@pytest.mark.skipif(not Path("/proc/stat").exists(), reason="no /proc/stat (not Linux)")
+def test_steal_time_is_read_per_cpu() -> None:
+    st = steal_s()
+    assert "cpu" in st and "cpu0" in st
+    assert all(math.isfinite(v) and v >= 0.0 for v in st.values())
+    assert st["cpu"] >= max(v for c, v in st.items() if c != "cpu") - 0.01  # the total line holds every CPU's
 
 
 def test_table_renders_missing_figures() -> None:
@@ -119,6 +127,7 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
         _check_spread(rt["lateness_us"], f"realtime_timing_1khz.{mode}.lateness_us")
         assert _finite(rt["overruns_per_min"]) and _finite(rt["cpu_percent"]) and rt["ticks"] > 0, mode
         assert f"controller.timing={mode}" in rt["settings"]
+        assert all(_finite(v) and v >= 0.0 for v in rt["steal_ms"].values()), rt["steal_ms"]
     _check_spread(doc["tick_as_wired_us"], "tick_as_wired_us")
     dm = doc["demo"]
     assert set(dm) == {"duration_s", "flight_realtime_factor", "command_wall_s"}

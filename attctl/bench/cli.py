@@ -19,6 +19,8 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                           per law per minute; null when sitl.montecarlo is not there;
 - lockstep         daemon + SITL over UDP on loopback, lockstep at sim.speed=max, 1 kHz control:
                    ticks per wall second and × real time (state-record rows per wall second / 1000);
+                   `pinned_realtime_factor_1khz`: the same with the daemon on the last CPU
+                   (controller.cpu_affinity) and the SITL and the bench on the others;
 - realtime         the daemon's own fixed-rate loop at 250 / 500 / 1000 Hz against the SITL in real-time
                    mode: lateness p50/p99/max (the daemon's final stats line; its window is its last 4096
                    ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime);
@@ -133,6 +135,10 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
     if server_available():
         lockstep = attempt("lockstep closed loop",
                            lambda: lockstep_figures(prof["lockstep_runs"], prof["lockstep_s"]))
+        pinned = attempt("lockstep closed loop, daemon on its own CPU", lambda: lockstep_figures(
+            prof["lockstep_runs"], prof["lockstep_s"], pinned=True))
+        if lockstep is not None and pinned is not None:
+            lockstep["pinned_realtime_factor_1khz"] = pinned["realtime_factor_1khz"]
         for hz in RATES:
             rt = attempt(f"real-time loop {hz} Hz", lambda hz=hz: realtime_figures(hz, prof["realtime_s"]))
             if rt is not None:

@@ -145,12 +145,18 @@ class ClosedLoop:
         return daemon.text(), sitl.text()
 
 
-def lockstep_figures(runs: int, duration: float) -> dict[str, float]:
-    """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs)."""
+def lockstep_figures(runs: int, duration: float, pinned: bool = False) -> dict[str, float]:
+    """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs). `pinned`: the
+    daemon on the last CPU (controller.cpu_affinity), the SITL and the bench on the others."""
     rates = []
+    daemon_set, others = ["controller.rate_hz=1000"], None
+    last_cpu = (os.cpu_count() or 1) - 1
+    if pinned and last_cpu > 0:
+        daemon_set.append(f"controller.cpu_affinity=[{last_cpu}]")
+        others = set(range(last_cpu)) & os.sched_getaffinity(0) or None
     for _ in range(runs):
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
-            loop = ClosedLoop(Path(tmp), ["sim.speed=max"], ["controller.rate_hz=1000"], duration)
+            loop = ClosedLoop(Path(tmp), ["sim.speed=max"], daemon_set, duration, others)
             marks: list[tuple[float, int]] = []
             rows = LineCounter(loop.csv)
 

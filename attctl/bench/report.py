@@ -63,7 +63,9 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     ls = doc.get("lockstep")
     if ls:
         out.append(f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "
-                   f"{ls['realtime_factor_1khz']:.2f}× real time")
+                   f"{ls['realtime_factor_1khz']:.2f}× real time"
+                   + (f"; daemon on its own CPU {ls['pinned_realtime_factor_1khz']:.2f}×"
+                      if ls.get("pinned_realtime_factor_1khz") is not None else ""))
     else:
         out.append("lockstep daemon+SITL over UDP @ 1 kHz: —")
     out.append("")

@@ -113,7 +113,8 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
     if not closed_loop:
         pytest.skip("closed-loop figures not measured: sitl/server.py (the SITL server) is missing")
     ls = doc["lockstep"]
-    assert set(ls) == {"ticks_per_s", "realtime_factor_1khz"}
+    assert set(ls) == {"ticks_per_s", "realtime_factor_1khz", "pinned_realtime_factor_1khz"}
+    assert _finite(ls["pinned_realtime_factor_1khz"]) and ls["pinned_realtime_factor_1khz"] > 0
     assert _finite(ls["ticks_per_s"]) and ls["ticks_per_s"] > 0
     assert ls["realtime_factor_1khz"] == pytest.approx(ls["ticks_per_s"] / 1000.0)
     for hz, rt in doc["realtime"].items():

@@ -46,6 +46,24 @@ def _cpu_s(pid: int) -> float | None:
         return None
 
 
+def steal_s() -> dict[str, float]:
+    """Time the hypervisor took from each CPU (s, since boot; "cpu" = all CPUs, "cpu0", "cpu1"...: the 8th
+    column of /proc/stat), {} where unreadable (not Linux). A virtual CPU stolen for longer than a control period
+    makes that tick late whatever the loop does: the real-time figures report it beside the overruns."""
+    out: dict[str, float] = {}
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if not line.startswith("cpu"):
+                    break
+                parts = line.split()
+                if len(parts) > 8:
+                    out[parts[0]] = int(parts[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return {}
+    return out
+
+
 def daemon_stats(err_text: str) -> dict | None:
     """The JSON of the daemon's final stats line (`stopped: rotors commanded to zero; {...}`), or None."""
     for line in reversed(err_text.splitlines()):
@@ -127,12 +145,18 @@ class ClosedLoop:
         return daemon.text(), sitl.text()
 
 
-def lockstep_figures(runs: int, duration: float) -> dict[str, float]:
-    """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs)."""
+def lockstep_figures(runs: int, duration: float, pinned: bool = False) -> dict[str, float]:
+    """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs). `pinned`: the
+    daemon on the last CPU (controller.cpu_affinity), the SITL and the bench on the others."""
     rates = []
+    daemon_set, others = ["controller.rate_hz=1000"], None
+    last_cpu = (os.cpu_count() or 1) - 1
+    if pinned and last_cpu > 0:
+        daemon_set.append(f"controller.cpu_affinity=[{last_cpu}]")
+        others = set(range(last_cpu)) & os.sched_getaffinity(0) or None
     for _ in range(runs):
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
-            loop = ClosedLoop(Path(tmp), ["sim.speed=max"], ["controller.rate_hz=1000"], duration)
+            loop = ClosedLoop(Path(tmp), ["sim.speed=max"], daemon_set, duration, others)
             marks: list[tuple[float, int]] = []
             rows = LineCounter(loop.csv)
 
@@ -169,7 +193,9 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
             if c is not None and rows() > 1:
                 cpu.append((time.monotonic(), c))
 
+        steal0 = steal_s()
         err, serr = loop.run(sample)
+        steal1 = steal_s()
         stats = daemon_stats(err)
         if stats is None:
             raise RuntimeError(f"real-time {rate_hz} Hz: no final stats line from the daemon: " + err[-600:])
@@ -188,6 +214,8 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
             "ticks": ticks,
             "compute_us": {"median": comp.get("p50"), "p99": comp.get("p99"), "max": comp.get("max")},
             "counters": stats.get("counters", {}),
+            # hypervisor steal during the run per CPU, ms (jiffy resolution: 10 ms here)
+            "steal_ms": {c: round(1000.0 * (v - steal0[c]), 1) for c, v in steal1.items() if c in steal0},
         }
 
 

@@ -63,7 +63,9 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     ls = doc.get("lockstep")
     if ls:
         out.append(f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "
-                   f"{ls['realtime_factor_1khz']:.2f}× real time")
+                   f"{ls['realtime_factor_1khz']:.2f}× real time"
+                   + (f"; daemon on its own CPU {ls['pinned_realtime_factor_1khz']:.2f}×"
+                      if ls.get("pinned_realtime_factor_1khz") is not None else ""))
     else:
         out.append("lockstep daemon+SITL over UDP @ 1 kHz: —")
     out.append("")
@@ -87,8 +89,10 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     for mode, rt in (doc.get("realtime_timing_1khz") or {}).items():
         if rt:
             cpu = rt.get("cpu_percent")
+            steal = rt.get("steal_ms") or {}
+            st = ", ".join(f"{c} {v:g}" for c, v in steal.items() if c != "cpu")
             out.append(f"{'1 kHz ' + mode:16} {_row3(rt['lateness_us'], '{:.0f}')} {rt['overruns_per_min']:>13.1f} "
-                       f"{'—' if cpu is None else f'{cpu:.1f}':>7}")
+                       f"{'—' if cpu is None else f'{cpu:.1f}':>7}" + (f"  hypervisor steal ms: {st}" if st else ""))
     tw = doc.get("tick_as_wired_us")
     if tw:
         out.append(f"daemon tick as wired: median {tw['median']:.1f} µs, p99 {tw['p99']:.1f} µs")

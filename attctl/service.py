@@ -102,7 +102,7 @@ class Daemon:
         controller = AttitudeController(cfg.airframe.model(), live, cfg.controller.kinematics, _signed_drag(cfg),
                                         safety.idle_rotor_speed)
         self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
-                           safety.max_rate, self.events, self._tap)
+                           safety.max_rate, self.events, self._tap if self.tlog_path else None)
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
                             links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
@@ -170,8 +170,6 @@ class Daemon:
         self.gcs.open()
         if self.tlog_path:
             self.tlog = self.reporter.tlog = mio.TlogWriter(self.tlog_path)
-        else:
-            self.sim.tap = None  # nothing to record: the per-tick path skips the call
         if self.recorder is not None:
             self.recorder.open()
             self.reporter.recorder = self.recorder

@@ -145,15 +145,21 @@ class ClosedLoop:
         return daemon.text(), sitl.text()
 
 
+def dedicated_cpu() -> tuple[list[str], set[int] | None]:
+    """The daemon on a core of its own, as a companion computer would reserve one: (its --set for the last CPU,
+    the CPUs for the SITL and the bench); ([], None) on a single-CPU machine."""
+    last_cpu = (os.cpu_count() or 1) - 1
+    if last_cpu <= 0:
+        return [], None
+    return [f"controller.cpu_affinity=[{last_cpu}]"], set(range(last_cpu)) & os.sched_getaffinity(0) or None
+
+
 def lockstep_figures(runs: int, duration: float, pinned: bool = False) -> dict[str, float]:
     """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs). `pinned`: the
-    daemon on the last CPU (controller.cpu_affinity), the SITL and the bench on the others."""
+    daemon on a CPU of its own (`dedicated_cpu`)."""
     rates = []
-    daemon_set, others = ["controller.rate_hz=1000"], None
-    last_cpu = (os.cpu_count() or 1) - 1
-    if pinned and last_cpu > 0:
-        daemon_set.append(f"controller.cpu_affinity=[{last_cpu}]")
-        others = set(range(last_cpu)) & os.sched_getaffinity(0) or None
+    pin, others = dedicated_cpu() if pinned else ([], None)
+    daemon_set = ["controller.rate_hz=1000", *pin]
     for _ in range(runs):
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
             loop = ClosedLoop(Path(tmp), ["sim.speed=max"], daemon_set, duration, others)
@@ -225,13 +231,9 @@ def timing_figures(duration: float) -> dict[str, Any]:
     from attctl.loop import TIMING_MODES
 
     out: dict[str, Any] = {}
-    last_cpu = (os.cpu_count() or 1) - 1
     for mode in TIMING_MODES:
-        extra = [f"controller.timing={mode}"]
-        others = None
-        if mode == "spin" and last_cpu > 0:
-            extra.append(f"controller.cpu_affinity=[{last_cpu}]")
-            others = set(range(last_cpu)) & os.sched_getaffinity(0) or None
+        pin, others = dedicated_cpu() if mode == "spin" else ([], None)
+        extra = [f"controller.timing={mode}", *pin]
         fig = realtime_figures(1000, duration, tuple(extra), others)
         fig.pop("counters", None)
         fig["settings"] = extra + ([f"SITL and bench on CPUs {sorted(others)}"] if others else [])

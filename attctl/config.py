@@ -33,6 +33,7 @@ from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
 from attctl.core.reference import FilterParams
 from attctl.core.registry import LAW_NAMES
+from attctl.core.tick_kernel import KERNELS
 from attctl.loop import TIMING_MODES
 
 if TYPE_CHECKING:
@@ -363,6 +364,10 @@ class ControllerConfig:
                                      doc="lockstep: busy-poll the sim link this long for the vehicle's answer before "
                                          "blocking (its wake-up costs ~80 us); only while answers come that fast")
     cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
+    kernel: str = field_("python", choices=KERNELS,
+                         doc="the tick's arithmetic: python (the reference) | numba (compiled, the same bits, ~4x "
+                             "less time per tick; pip install 'attctl[fast]'; the paper laws with paper kinematics, "
+                             "other laws stay python)")
 
     def law_params(self) -> LawParams:
         return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width, self.smooth_eps,

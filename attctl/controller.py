@@ -18,15 +18,17 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 from attctl.core.allocation import ScalarMixer
 from attctl.core.angles import wrap_angle_scalar
 from attctl.core.laws import AttitudeState, Law, Reference
 from attctl.core.lyapunov import LyapunovMonitor, LyapunovSample, bound_M, bound_M_smooth
 from attctl.core.model import Airframe
-from attctl.core.reference import ScalarFilter, paper_reference_scalar
+from attctl.core.reference import ScalarFilter, paper_reference_scalar, substeps
 from attctl.core.registry import make_law
+from attctl.core.tick_kernel import kernel_params, law_id
 from attctl.params import LiveSettings
 from attctl.setpoint import Setpoint
 
@@ -83,6 +85,30 @@ class AttitudeController:
         self.monitor = lyapunov_monitor(settings)
         self.filter = ScalarFilter(settings.filter_params())
         self._version = settings.version
+        self._kernel: Callable[..., Any] | None = None
+        self._step: Callable[..., Any] | None = None  # the kernel, when it covers the law
+        self._kparams: Any = None
+        self._klaw = 0
+
+    def use_kernel(self, kernel: Callable[..., Any] | None) -> None:
+        """Tick with the compiled `controller_step` (attctl.core.tick_kernel.load_kernel: the same bits as the
+        Python tick) where it covers the law (the paper's laws, paper kinematics); None: the Python tick."""
+        self._kernel = kernel
+        self._bind_kernel()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled tick runs (`use_kernel` given one and the law is one it covers)."""
+        return self._step is not None
+
+    def _bind_kernel(self) -> None:
+        lid = law_id(self.settings.law, self.kinematics)
+        if self._kernel is None or lid is None:
+            self._step = None
+            return
+        self._klaw = lid
+        self._kparams = kernel_params(self.law, self.filter.params, self.mixer, self.w_max)  # type: ignore[arg-type]
+        self._step = self._kernel
 
     def _make_law(self, s: LiveSettings) -> Law:
         return make_law(s.law, s.law_params(), self.airframe, scalar=True, kinematics=self.kinematics,
@@ -97,6 +123,7 @@ class AttitudeController:
         self.monitor = lyapunov_monitor(settings)
         self.filter.params = settings.filter_params()
         self._version = settings.version
+        self._bind_kernel()
 
     def reset(self, angles: Vec3, rates: Vec3) -> None:
         """Restart the setpoint filter at the measured attitude (rad) and rates (rad/s, clipped to the
@@ -113,16 +140,19 @@ class AttitudeController:
         """The reference of `mode` at control time t (s), dt (s) since the last tick."""
         if mode == "TRAJECTORY":
             return paper_reference_scalar(t - mode_entry_t)
+        target, ff = self._filter_target(dt, mode, setpoint)
+        return self.filter.update(dt, target, ff)
+
+    def _filter_target(self, dt: float, mode: str, setpoint: Setpoint | None) -> tuple[Vec3, Vec3 | None]:
+        """The setpoint filter's target (rad) and rate feed-forward (rad/s, None = 0) in HOLD / OFFBOARD."""
         if mode == "HOLD" or setpoint is None:
-            return self.filter.update(dt, (0.0, 0.0, self.hold_yaw))
+            return (0.0, 0.0, self.hold_yaw), None
         ff = setpoint.rate_ff
         if setpoint.angles is None:  # rate-only setpoint: integrate the commanded rates into the target
             a = self.filter.angle
-            target: Vec3 = (wrap_angle_scalar(a[0] + ff[0] * dt), wrap_angle_scalar(a[1] + ff[1] * dt),
-                            wrap_angle_scalar(a[2] + ff[2] * dt))
-        else:
-            target = setpoint.angles
-        return self.filter.update(dt, target, ff)
+            return (wrap_angle_scalar(a[0] + ff[0] * dt), wrap_angle_scalar(a[1] + ff[1] * dt),
+                    wrap_angle_scalar(a[2] + ff[2] * dt)), ff
+        return setpoint.angles, ff
 
     def update(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
                setpoint: Setpoint | None, armed: bool) -> TickOutput:
@@ -131,6 +161,8 @@ class AttitudeController:
 
         Disarmed: the law still runs (telemetry shows what it would do) but the rotors get 0 and the
         filter follows the measured attitude, so arming starts without a jump."""
+        if self._step is not None:
+            return self._update_compiled(t, dt, state, mode, mode_entry_t, setpoint, armed)
         ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
         u, z1, z2 = self.law.step(t, state, ref)
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
@@ -139,17 +171,51 @@ class AttitudeController:
         if not armed:
             self.reset(state.angles, state.rates)
             return TickOutput(ref, z1, z2, u)
-        if mode == "OFFBOARD" and setpoint is not None and setpoint.thrust is not None:
-            thrust = setpoint.thrust * self.thrust_max
-        else:
-            thrust = self.hover_thrust
-        w, u1, tau, sat = self.mixer.allocate(thrust, u)
+        w, u1, tau, sat = self.mixer.allocate(self._thrust(mode, setpoint), u)
         wm = self.w_max
         c0, c1, c2, c3 = w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm
         if not (0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0):  # NaN fails too
             self.counters["nonfinite_output"] += 1  # never emitted
             c0 = c1 = c2 = c3 = 0.0
         c = (c0, c1, c2, c3)
+        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
+
+    def _thrust(self, mode: str, setpoint: Setpoint | None) -> float:
+        """Collective thrust demand (N): the offboard setpoint's, else hover."""
+        if mode == "OFFBOARD" and setpoint is not None and setpoint.thrust is not None:
+            return setpoint.thrust * self.thrust_max
+        return self.hover_thrust
+
+    def _update_compiled(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
+                         setpoint: Setpoint | None, armed: bool) -> TickOutput:
+        """`update` in one call of the compiled kernel (attctl.core._tick_numba.controller_step)."""
+        f = self.filter
+        if mode == "TRAJECTORY":
+            filt, n, h = False, 1, 0.0
+            (x0, x1, x2), (x3, x4, x5), (x6, x7, x8) = paper_reference_scalar(t - mode_entry_t)
+            g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+        else:
+            filt = True
+            n = substeps(f.params.bandwidth, dt)
+            h = dt / n
+            (x0, x1, x2), (x3, x4, x5), (x6, x7, x8) = f.angle, f.rate, f.accel
+            (g0, g1, g2), ff = self._filter_target(dt, mode, setpoint)
+            g3, g4, g5 = (0.0, 0.0, 0.0) if ff is None else ff
+        (a0, a1, a2), (p, q, r) = state
+        ref_t, z1, z2, u, tau, u1, w, c, sat, flags = self._step(  # type: ignore[misc]
+            self._kparams, self._klaw, filt, n, h, x0, x1, x2, x3, x4, x5, x6, x7, x8, g0, g1, g2, g3, g4, g5,
+            a0, a1, a2, p, q, r, self._thrust(mode, setpoint), armed)
+        if filt:
+            f.angle, f.rate, f.accel = ref_t
+        if flags:
+            if flags & 1:
+                self.counters["nonfinite_torque"] += 1
+            if flags & 2:
+                self.counters["nonfinite_output"] += 1  # never emitted
+        ref = Reference(*ref_t)
+        if not armed:
+            self.reset(state.angles, state.rates)
+            return TickOutput(ref, z1, z2, u)
         return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
 
     def certify(self, t: float, out: TickOutput) -> TickOutput:

@@ -36,6 +36,7 @@ from attctl import mavlink_io as mio
 from attctl.commander import Commander
 from attctl.config import AttctlConfig, ConfigError
 from attctl.controller import AttitudeController
+from attctl.core.tick_kernel import load_kernel
 from attctl.events import EventSink, InjectedFault, Severity
 from attctl.flight import Flight
 from attctl.gcs import services
@@ -139,6 +140,19 @@ class Daemon:
         self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
 
     # ------------------------------------------------------------------ start-up and shutdown
+    def load_kernel(self) -> None:
+        """Load the compiled tick `controller.kernel` asks for (ConfigError, exit 2, when it cannot be had)."""
+        choice = self.cfg.controller.kernel
+        try:
+            kernel = load_kernel(choice)
+        except ImportError as exc:
+            raise ConfigError(str(exc)) from exc
+        controller = self.flight.controller
+        controller.use_kernel(kernel)
+        if kernel is not None:
+            log("tick: compiled (numba)" if controller.compiled else
+                f"tick: python (controller.kernel: {choice} covers the paper laws with paper kinematics)")
+
     def load_params(self) -> None:
         """Apply the stored parameters (ParamStoreError, exit 2, when the file is unusable). The default
         location being unwritable turns storage off with a warning; an explicit `params.file` must work."""
@@ -164,6 +178,7 @@ class Daemon:
         the telemetry; ParamStoreError for an unusable parameter file, mio.LinkError when a port is taken,
         OSError when a file cannot be opened."""
         self.opened = True
+        self.load_kernel()
         self.load_params()
         self.notifier.open()
         self.sim.open()

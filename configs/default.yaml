@@ -45,6 +45,7 @@ controller:
   spin_us: 300.0
   lockstep_spin_us: 500.0
   cpu_affinity: []
+  kernel: python
 reference:
   bandwidth: 8.0
   rate_limit: 6.0

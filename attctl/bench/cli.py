@@ -20,7 +20,8 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
 - lockstep         daemon + SITL over UDP on loopback, lockstep at sim.speed=max, 1 kHz control:
                    ticks per wall second and × real time (state-record rows per wall second / 1000);
                    `pinned_realtime_factor_1khz`: the same with the daemon on the last CPU
-                   (controller.cpu_affinity) and the SITL and the bench on the others;
+                   (controller.cpu_affinity) and the SITL and the bench on the others; `*_numba`: both with
+                   the compiled tick (controller.kernel: numba), null when numba is not installed;
 - realtime         the daemon's own fixed-rate loop at 250 / 500 / 1000 Hz against the SITL in real-time
                    mode: lateness p50/p99/max (the daemon's final stats line; its window is its last 4096
                    ticks), overruns per minute, CPU percent of the daemon (/proc/<pid>/stat utime+stime);
@@ -29,6 +30,8 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                    during the run (/proc/stat; a stolen virtual CPU makes ticks late whatever the loop does);
 - tick_as_wired_us the daemon's tick as wired (Flight.tick: commander, controller, sim-link send), the same
                    figure as baseline.daemon_tick_us;
+- tick_as_wired_numba_us   the same with controller.kernel: numba (the compiled tick, the same bits), null
+                   when numba is not installed (meta.numba says so);
 - demo             `attctl demo --duration D --no-plots`: its flight's sim/wall factor and the command's
                    wall time, start-up included.
 
@@ -42,6 +45,7 @@ null in the JSON and the reason is printed and listed under meta.errors).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -116,6 +120,10 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
     baseline = micro.get("baseline") or {}
     meta["encode_us"] = micro.get("encode_us")
     baseline["daemon_tick_us"] = attempt("Daemon.tick", lambda: daemon_tick_figure(prof["daemon_ticks"]))
+    numba = importlib.util.find_spec("numba") is not None
+    meta["numba"] = "installed" if numba else "not installed: the *_numba figures are null (pip install 'attctl[fast]')"
+    tick_numba = attempt("Daemon.tick, compiled", lambda: daemon_tick_figure(prof["daemon_ticks"], "numba")) \
+        if numba else None
     tel = attempt("telemetry", lambda: telemetry_us_per_tick(prof["telemetry"]))
     tel_us, tel_meta = tel if tel is not None else (None, {})
     if tel_us is None and tel_meta.get("error"):
@@ -139,6 +147,12 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
             prof["lockstep_runs"], prof["lockstep_s"], pinned=True))
         if lockstep is not None and pinned is not None:
             lockstep["pinned_realtime_factor_1khz"] = pinned["realtime_factor_1khz"]
+        if lockstep is not None:
+            for key, pin in (("realtime_factor_1khz_numba", False), ("pinned_realtime_factor_1khz_numba", True)):
+                fig = attempt(f"lockstep closed loop, compiled tick{', pinned' if pin else ''}", lambda pin=pin:
+                              lockstep_figures(prof["lockstep_runs"], prof["lockstep_s"], pin, "numba")) \
+                    if numba else None
+                lockstep[key] = None if fig is None else fig["realtime_factor_1khz"]
         for hz in RATES:
             rt = attempt(f"real-time loop {hz} Hz", lambda hz=hz: realtime_figures(hz, prof["realtime_s"]))
             if rt is not None:
@@ -164,6 +178,7 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         "montecarlo_runs_per_s": mc,
         "realtime_timing_1khz": timing,
         "tick_as_wired_us": baseline.get("daemon_tick_us"),
+        "tick_as_wired_numba_us": tick_numba,
         "demo": demo,
         "montecarlo_paired_runs_per_law_per_min": mcp,
         "baseline": baseline,

@@ -154,12 +154,12 @@ def dedicated_cpu() -> tuple[list[str], set[int] | None]:
     return [f"controller.cpu_affinity=[{last_cpu}]"], set(range(last_cpu)) & os.sched_getaffinity(0) or None
 
 
-def lockstep_figures(runs: int, duration: float, pinned: bool = False) -> dict[str, float]:
+def lockstep_figures(runs: int, duration: float, pinned: bool = False, kernel: str = "python") -> dict[str, float]:
     """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs). `pinned`: the
-    daemon on a CPU of its own (`dedicated_cpu`)."""
+    daemon on a CPU of its own (`dedicated_cpu`); `kernel`: its controller.kernel."""
     rates = []
     pin, others = dedicated_cpu() if pinned else ([], None)
-    daemon_set = ["controller.rate_hz=1000", *pin]
+    daemon_set = ["controller.rate_hz=1000", f"controller.kernel={kernel}", *pin]
     for _ in range(runs):
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
             loop = ClosedLoop(Path(tmp), ["sim.speed=max"], daemon_set, duration, others)

@@ -120,8 +120,9 @@ def micro_figures(samples: int) -> dict[str, Any]:
     }
 
 
-def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
-    """Daemon.tick as it stands (HOLD, armed, no telemetry, links to sockets held here), µs per tick."""
+def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] | None:
+    """Daemon.tick as it stands (HOLD, armed, no telemetry, links to sockets held here), µs per tick, with
+    `controller.kernel` = `kernel`."""
     from attctl.config import AttctlConfig, load_config
     from attctl.service import Daemon
     from attctl.sim_link import VehicleState
@@ -133,7 +134,8 @@ def daemon_tick_figure(ticks: int) -> dict[str, float] | None:
                          for _ in range(3))
         cfg = load_config(AttctlConfig, None, [
             "telemetry.enabled=false", "links.gcs_local_port=0", "links.offboard_local_port=0",
-            f"links.sim={sim}", f"links.gcs={gcs}", f"links.offboard={off}", "mode=HOLD", "params.store=false"])
+            f"links.sim={sim}", f"links.gcs={gcs}", f"links.offboard={off}", "mode=HOLD", "params.store=false",
+            f"controller.kernel={kernel}"])
         d = Daemon(cfg)
         try:
             d.open()

@@ -66,6 +66,10 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
                    f"{ls['realtime_factor_1khz']:.2f}× real time"
                    + (f"; daemon on its own CPU {ls['pinned_realtime_factor_1khz']:.2f}×"
                       if ls.get("pinned_realtime_factor_1khz") is not None else ""))
+        if ls.get("realtime_factor_1khz_numba") is not None:
+            pin = ls.get("pinned_realtime_factor_1khz_numba")
+            out.append(f"  compiled tick (controller.kernel: numba): {ls['realtime_factor_1khz_numba']:.2f}×"
+                       + (f"; daemon on its own CPU {pin:.2f}×" if pin is not None else ""))
     else:
         out.append("lockstep daemon+SITL over UDP @ 1 kHz: —")
     out.append("")
@@ -96,6 +100,10 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     tw = doc.get("tick_as_wired_us")
     if tw:
         out.append(f"daemon tick as wired: median {tw['median']:.1f} µs, p99 {tw['p99']:.1f} µs")
+    tn = doc.get("tick_as_wired_numba_us")
+    if tn:
+        out.append(f"daemon tick as wired, compiled (controller.kernel: numba): median {tn['median']:.1f} µs, "
+                   f"p99 {tn['p99']:.1f} µs")
     dm = doc.get("demo")
     if dm:
         out.append(f"attctl demo --duration {dm['duration_s']:g}: flight {dm['flight_realtime_factor']:.1f}× real "

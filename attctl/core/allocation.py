@@ -238,6 +238,14 @@ class ScalarMixer:
         """The mixer of an airframe's eq. (4) geometry and rotor limits."""
         return cls(af.arm_length, af.thrust_coeff, af.yaw_ratio, af.rotor_speed_min, af.rotor_speed_max)
 
+    def constants(self) -> tuple[float, ...]:
+        """What `allocate` computes with: the thrust span, T_min, T_max, the span's tolerance (N), c (N·s²),
+        Ω_min, Ω_max (rad/s), l, b (m), DEMAND_LIMIT, then M⁻¹'s roll/pitch columns row by row (8) and its
+        yaw column (4)."""
+        rp = tuple(v for pair in self._rp for v in pair)
+        return (self._span, self.t_min, self.t_max, self._eps, self.c, self.rotor_speed_min, self.rotor_speed_max,
+                self.arm_length, self.yaw_ratio, DEMAND_LIMIT, *rp, *self._y)
+
     def forward(self, rotor_speed: Sequence[float]) -> tuple[float, Vec3]:
         """Eq. (4) forward: Ω (rad/s) → (u1 N, [u2, u3, u4] N·m)."""
         c = self.c

@@ -430,6 +430,10 @@ class ScalarBacksteppingLaw:
     def reset(self) -> None:
         """Forget internal state (none for these laws)."""
 
+    def constants(self) -> tuple[float, ...]:
+        """What `step` computes with: k1, k2 (1/s), a, l (rad), J (kg·m², 3), drag (N·m·s², 3), Jr·Ω_r (kg·m²/s)."""
+        return (self._k1, self._k2, self._a, self._width, *self._j, *self._drag, self._jr_or)
+
     def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
         """Torques [u2, u3, u4] (N·m), z1 (rad), z2 (rad/s) for one state against one reference."""
         a, k1, k2, width = self._a, self._k1, self._k2, self._width

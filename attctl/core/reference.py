@@ -70,7 +70,7 @@ class FilterParams:
     accel_limit: float = 60.0
 
 
-def _substeps(wn: float, dt: float) -> int:
+def substeps(wn: float, dt: float) -> int:
     """Sub-steps that keep the semi-implicit Euler integration stable (ω_n·h ≤ 0.25)."""
     n = math.ceil(wn * dt / 0.25)
     return n if n > 1 else 1
@@ -107,7 +107,7 @@ class SetpointFilter:
         wn = p.bandwidth
         ff = np.zeros(3) if target_rate is None else np.asarray(target_rate, dtype=float)
         ff = np.clip(ff, -p.rate_limit, p.rate_limit)
-        n = _substeps(wn, dt)
+        n = substeps(wn, dt)
         h = dt / n
         ang, rate, acc = self.angle, self.rate, self.accel
         for _ in range(n):
@@ -143,7 +143,7 @@ class ScalarFilter:
         p = self.params
         wn = p.bandwidth
         rl, al = p.rate_limit, p.accel_limit
-        n = _substeps(wn, dt)
+        n = substeps(wn, dt)
         h = dt / n
         # the array form's coefficients, evaluated the same way: wn³, 3·wn², 3·wn, ±3.0·wn
         k = (wn**3, 3 * wn**2, 3 * wn, 3.0 * wn, -3.0 * wn, rl, al, h, n)

@@ -285,6 +285,25 @@ def test_two_demos_at_once_both_succeed(tmp_path: Path) -> None:
         assert json.loads((o / "metrics.json").read_text())["runs"]["nftbsc"]["ticks"] == 1000
 
 
+def test_the_compiled_tick_flies_the_python_ticks_records(tmp_path: Path) -> None:
+    """`controller.kernel: numba` (the compiled tick) closes the loop with the SITL exactly as the Python tick:
+    the three paper laws' state records are the same bytes."""
+    pytest.importorskip("numba")
+    records = []
+    for kernel in ("python", "numba"):
+        out = tmp_path / kernel
+        r = subprocess.run([sys.executable, "-m", "attctl", "demo", "--duration", "1", "--law", "all", "--no-plots",
+                            "--out", str(out), "--set", f"controller.kernel={kernel}"], cwd=REPO,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stdout + r.stderr
+        log = (out / "logs" / "run_nftbsc.log").read_text()
+        assert ("tick: compiled (numba)" in log) == (kernel == "numba"), log
+        records.append({law: (out / f"state_{law}.csv").read_bytes() for law in ("cbsc", "sftbsc", "nftbsc")})
+    for law in ("cbsc", "sftbsc", "nftbsc"):
+        assert records[0][law].count(b"\n") > 900, law
+        assert records[0][law] == records[1][law], law
+
+
 def test_an_out_dir_in_use_is_refused(tmp_path: Path) -> None:
     """A demo whose --out another demo holds (its lock on the directory) stops before starting anything,
     instead of mixing its records with the other's."""

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SPREAD_KEYS = {"median", "p99", "max"}
 TOP_KEYS = {"law_step_us", "allocation_us", "tick_us", "lockstep", "realtime", "telemetry_us_per_tick",
             "offline_runs_per_s", "montecarlo_runs_per_s", "montecarlo_paired_runs_per_law_per_min", "baseline",
-            "realtime_timing_1khz", "tick_as_wired_us", "demo"}
+            "realtime_timing_1khz", "tick_as_wired_us", "tick_as_wired_numba_us", "demo"}
 
 
 def _finite(x) -> bool:
@@ -113,8 +113,12 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
     if not closed_loop:
         pytest.skip("closed-loop figures not measured: sitl/server.py (the SITL server) is missing")
     ls = doc["lockstep"]
-    assert set(ls) == {"ticks_per_s", "realtime_factor_1khz", "pinned_realtime_factor_1khz"}
+    assert set(ls) == {"ticks_per_s", "realtime_factor_1khz", "pinned_realtime_factor_1khz",
+                       "realtime_factor_1khz_numba", "pinned_realtime_factor_1khz_numba"}
     assert _finite(ls["pinned_realtime_factor_1khz"]) and ls["pinned_realtime_factor_1khz"] > 0
+    numba = doc["meta"]["numba"] == "installed"
+    for key in ("realtime_factor_1khz_numba", "pinned_realtime_factor_1khz_numba"):
+        assert (_finite(ls[key]) and ls[key] > 0) if numba else ls[key] is None, key
     assert _finite(ls["ticks_per_s"]) and ls["ticks_per_s"] > 0
     assert ls["realtime_factor_1khz"] == pytest.approx(ls["ticks_per_s"] / 1000.0)
     for hz, rt in doc["realtime"].items():
@@ -130,6 +134,11 @@ def test_bench_quick_writes_the_issue_shape(tmp_path: Path) -> None:
         assert f"controller.timing={mode}" in rt["settings"]
         assert all(_finite(v) and v >= 0.0 for v in rt["steal_ms"].values()), rt["steal_ms"]
     _check_spread(doc["tick_as_wired_us"], "tick_as_wired_us")
+    if numba:
+        _check_spread(doc["tick_as_wired_numba_us"], "tick_as_wired_numba_us")
+        assert "compiled (controller.kernel: numba)" in proc.stdout
+    else:
+        assert doc["tick_as_wired_numba_us"] is None
     dm = doc["demo"]
     assert set(dm) == {"duration_s", "flight_realtime_factor", "command_wall_s"}
     assert dm["flight_realtime_factor"] > 0 and dm["command_wall_s"] > 0

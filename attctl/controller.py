@@ -190,10 +190,10 @@ class AttitudeController:
                          setpoint: Setpoint | None, armed: bool) -> TickOutput:
         """`update` in one call of the compiled kernel (attctl.core._tick_numba.controller_step)."""
         f = self.filter
-        if mode == "TRAJECTORY":
+        if mode == "TRAJECTORY":  # the kernel evaluates the paper's reference at x0
             filt, n, h = False, 1, 0.0
-            (x0, x1, x2), (x3, x4, x5), (x6, x7, x8) = paper_reference_scalar(t - mode_entry_t)
-            g0 = g1 = g2 = g3 = g4 = g5 = 0.0
+            x0 = t - mode_entry_t
+            x1 = x2 = x3 = x4 = x5 = x6 = x7 = x8 = g0 = g1 = g2 = g3 = g4 = g5 = 0.0
         else:
             filt = True
             n = substeps(f.params.bandwidth, dt)

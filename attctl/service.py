@@ -25,6 +25,7 @@ the loop runs on absolute monotonic deadlines and uses the newest state, checkin
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -190,6 +191,11 @@ class Daemon:
             self.reporter.recorder = self.recorder
         self._test_delay("startup-delay")
         self.telemetry = self.reporter.telemetry = self._open_telemetry()
+        # Everything built so far lives as long as the daemon: out of the cyclic collector's sight, so that a
+        # collection in flight scans only what the loop allocated since (a full one over the start-up heap
+        # takes 8 ms here, 27 ms with numba loaded: 8-27 missed 1 kHz deadlines).
+        gc.collect()
+        gc.freeze()
 
     def _open_telemetry(self):  # noqa: ANN202 — an attctl.telemetry.Telemetry, or None
         tc = self.cfg.telemetry
@@ -231,6 +237,7 @@ class Daemon:
             ("tlog", lambda: self.tlog.close() if self.tlog is not None else None),
             ("state record", lambda: self.recorder.close() if self.recorder is not None else None),
             ("links", lambda: (self.sim.close(), self.gcs.close(), self.notifier.close())),
+            ("collector", gc.unfreeze),  # what open() froze may be collected again (in-process users)
         ]
         for what, fn in steps:
             try:

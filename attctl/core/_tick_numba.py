@@ -216,6 +216,17 @@ def _allocate(P, thrust, ur, up, uy):
     return (w0, w1, w2, w3), u1, tau, sat
 
 
+@jit
+def _paper_reference(t):
+    # attctl.core.reference.paper_reference_scalar: section IV's references at t (s), ξ_d wrapped
+    s1, c1 = math.sin(t), math.cos(t)
+    s2, c2 = math.sin(2 * t), math.cos(2 * t)
+    s8, c8 = math.sin(0.8 * t), math.cos(0.8 * t)
+    return (_wrap(2 * s1 + c2), _wrap(0.3 * s8), _wrap(0.1 * s1 + c1),
+            2 * c1 - 2 * s2, 0.24 * c8, 0.1 * c1 - s1,
+            -2 * s1 - 4 * c2, -0.192 * s8, -0.1 * s1 - c1)
+
+
 # One signature, compiled when the module is imported (or loaded from the cache): ints and numpy scalars are
 # converted to it, nothing is ever compiled a second time in the middle of a flight.
 _f = numba.float64
@@ -229,14 +240,17 @@ def controller_step(P, law, filt, n, h, x0, x1, x2, x3, x4, x5, x6, x7, x8, g0, 
     """One tick of AttitudeController.update (see the module docstring).
 
     `filt`: x0..x8 are the setpoint filter's state (angle rad, rate rad/s, accel rad/s²), advanced n sub-steps
-    of h s towards the target g0..g2 (rad) with rate feed-forward g3..g5 (rad/s); else x0..x8 are the reference
-    itself. Returns (ξ_d, ξ̇_d, ξ̈_d), z1, z2, torque demand, realised torque, thrust, rotor speeds, controls,
-    saturated, flags (1: non-finite torque demand replaced by 0, 2: out-of-range controls replaced by 0)."""
+    of h s towards the target g0..g2 (rad) with rate feed-forward g3..g5 (rad/s); else the reference is the
+    paper's (section IV) at x0 = time since the mode's entry (s). Returns (ξ_d, ξ̇_d, ξ̈_d), z1, z2, torque
+    demand, realised torque, thrust, rotor speeds, controls, saturated, flags (1: non-finite torque demand
+    replaced by 0, 2: out-of-range controls replaced by 0)."""
     if filt:
         rl = P[RL]
         x0, x3, x6 = _filter_axis(P, n, h, g0, _clamp_sym(g3, rl), x0, x3, x6)
         x1, x4, x7 = _filter_axis(P, n, h, g1, _clamp_sym(g4, rl), x1, x4, x7)
         x2, x5, x8 = _filter_axis(P, n, h, g2, _clamp_sym(g5, rl), x2, x5, x8)
+    else:
+        x0, x1, x2, x3, x4, x5, x6, x7, x8 = _paper_reference(x0)
     jx, jy, jz = P[JX], P[JY], P[JZ]
     kd0, kd1, kd2, jr_or = P[KD0], P[KD1], P[KD2], P[JR_OR]
     # eq. (8), attctl.core.model.lumped_dynamics_scalar (k·ω² drag as printed)

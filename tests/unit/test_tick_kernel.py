@@ -101,6 +101,15 @@ def test_edge_states_give_the_python_ticks_bits(law: str) -> None:
     assert nb.counters["nonfinite_torque"] > 0  # the non-finite demands were met and refused alike
 
 
+def test_the_paper_reference_over_long_times_gives_the_python_ticks_bits() -> None:
+    py, nb, _, _ = _pair()
+    rng = np.random.default_rng(5)
+    st = AttitudeState((0.1, -0.2, 0.3), (0.0, 0.5, -0.5))
+    times = [0.0, -0.0, 1e-300, math.pi, 1e6, 1e9 + 0.5, *rng.uniform(0.0, 1e5, 2000), *rng.uniform(0.0, 60.0, 2000)]
+    for t in times:
+        _same(py, nb, float(t), 1e-3, st, "TRAJECTORY", 0.0, None, True)
+
+
 def test_live_parameter_changes_rebuild_the_kernels_constants() -> None:
     py, nb, lp, _ = _pair()
     st = AttitudeState((0.3, -0.2, 0.5), (0.4, 0.1, -0.3))

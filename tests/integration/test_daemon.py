@@ -439,3 +439,26 @@ def test_startup_errors_exit_2(tmp_path: Path) -> None:
     out = subprocess.run([PY, "-m", "attctl", "run", "--set", "links.sim=tcp:1.2.3.4"], capture_output=True,
                          text=True, timeout=30, cwd=ROOT)
     assert out.returncode == 2 and "links" in out.stderr
+
+
+def test_open_freezes_the_start_up_heap_and_shutdown_thaws_it(tmp_path: Path) -> None:
+    """Once open, the daemon's start-up objects are out of the cyclic collector's sight (gc.freeze: a
+    collection in flight scans only what the loop allocated); shutdown gives them back (in-process users)."""
+    import gc
+
+    from attctl import procs
+    from attctl.config import load_config
+    from attctl.service import Daemon
+
+    with procs.udp_socket() as sim, procs.udp_socket() as gcs, procs.udp_socket() as off:
+        links = [f"links.{n}=udpout:127.0.0.1:{procs.port_of(s)}" for n, s in
+                 (("sim", sim), ("gcs", gcs), ("offboard", off))]
+        d = Daemon(load_config(AttctlConfig, None, [*links, "links.gcs_local_port=0", "links.offboard_local_port=0",
+                                                    "telemetry.enabled=false", "params.store=false"]))
+        assert gc.get_freeze_count() == 0
+        try:
+            d.open()
+            assert gc.get_freeze_count() > 1000
+        finally:
+            d.shutdown()
+        assert gc.get_freeze_count() == 0

@@ -65,7 +65,12 @@ def test_mavproxy_session(tmp_path: Path, vehicle) -> None:
         c.sendline("arm throttle")
         c.expect("COMPONENT_ARM_DISARM: ACCEPTED")
         c.sendline("status ATTITUDE")
-        c.expect(r"LOITER> \d+: ATTITUDE \{time_boot_ms : \d+, roll : ")  # HOLD shown as LOITER
+        c.expect(r"\d+: ATTITUDE \{time_boot_ms : \d+, roll : ")
+        # HOLD shown as LOITER: MAVProxy's prompt is the mode's name. It reprints the prompt around its
+        # asynchronous output (the arming replies above), so whether "LOITER> " comes right before the status
+        # lines is timing (a flake-hunt run saw it come before them); that it was printed is not.
+        c.logfile_read.flush()
+        assert "LOITER> " in (tmp_path / "mavproxy.out").read_text()
         # A PX4 vehicle: MAVProxy names our modes the PX4 way (HOLD = LOITER, TRAJECTORY = MISSION); its
         # `mode NAME` is broken for PX4 (it hands pymavlink's px4_map tuple to set_mode_px4), so the README
         # switches modes with MAV_CMD_DO_SET_MODE: custom-mode flag 1, PX4 main, sub.

@@ -122,6 +122,13 @@ class SetpointFilter:
         return Reference(ang.copy(), rate.copy(), acc.copy())
 
 
+def filter_coefficients(p: FilterParams) -> tuple[float, ...]:
+    """What `ScalarFilter` (and the compiled tick) integrate with: the array form's coefficients evaluated the
+    same way — ω_n³, 3·ω_n², 3·ω_n, ±3.0·ω_n — then the rate limit (rad/s) and the accel limit (rad/s²)."""
+    wn = p.bandwidth
+    return (wn**3, 3 * wn**2, 3 * wn, 3.0 * wn, -3.0 * wn, p.rate_limit, p.accel_limit)
+
+
 class ScalarFilter:
     """`SetpointFilter` for one vehicle on floats: same sub-steps, clamps and wrapping; `angle`,
     `rate`, `accel` are tuples of three floats and `update` returns a `Reference` of tuples."""
@@ -142,11 +149,10 @@ class ScalarFilter:
         """Advance by dt (s) towards `target` (rad); returns (ξ_d rad, ξ̇_d rad/s, ξ̈_d rad/s²)."""
         p = self.params
         wn = p.bandwidth
-        rl, al = p.rate_limit, p.accel_limit
+        rl = p.rate_limit
         n = substeps(wn, dt)
         h = dt / n
-        # the array form's coefficients, evaluated the same way: wn³, 3·wn², 3·wn, ±3.0·wn
-        k = (wn**3, 3 * wn**2, 3 * wn, 3.0 * wn, -3.0 * wn, rl, al, h, n)
+        k = (*filter_coefficients(p), h, n)
         if target_rate is None:
             f0 = f1 = f2 = 0.0
         else:

@@ -170,10 +170,46 @@ class Waiter:
         return []
 
 
-def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None]) -> None:
+def rt_throttle_warning(spin: bool, runtime_us: str | None, period_us: str | None) -> str | None:
+    """The warning for SCHED_FIFO with a loop that never sleeps (`timing: spin`) under RT throttling.
+
+    `runtime_us` / `period_us` are the texts of /proc/sys/kernel/sched_rt_runtime_us and
+    sched_rt_period_us (None when unreadable). The kernel lets real-time tasks run for runtime_us of
+    every period_us (stock Linux: 950000 of 1000000) and then stops them for the rest: a spinning
+    SCHED_FIFO loop misses every deadline of that gap (50 ms of every second on a stock kernel, ~50
+    overruns per second at 1 kHz). None when the loop sleeps, throttling is off (-1) or unknown.
+    """
+    if not spin or runtime_us is None or period_us is None:
+        return None
+    try:
+        runtime, period = int(runtime_us.strip()), int(period_us.strip())
+    except ValueError:
+        return None
+    if runtime < 0 or period <= 0 or runtime >= period:
+        return None
+    gap_ms = (period - runtime) / 1000.0
+    return (f"warning: SCHED_FIFO with controller.timing=spin under the kernel's RT throttling "
+            f"(sched_rt_runtime_us {runtime} of sched_rt_period_us {period}): the loop never sleeps, "
+            f"so the kernel stops it for {gap_ms:g} ms of every {period / 1000.0:g} ms and every deadline "
+            f"in that gap is missed; use controller.timing=hybrid, or turn the throttling off "
+            f"(sysctl kernel.sched_rt_runtime_us=-1) on a machine with a core kept free for the loop")
+
+
+def _read_text(path: str) -> str | None:
+    try:
+        with open(path, encoding="ascii") as f:
+            return f.read()
+    except (OSError, ValueError):
+        return None
+
+
+def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None], spin: bool = False,
+                   proc_kernel: str = "/proc/sys/kernel") -> None:
     """Optional real-time knobs: SCHED_FIFO priority, CPU affinity, timer slack.
 
-    Each knob that the OS refuses (no privilege, not Linux) logs a warning and is skipped.
+    Each knob that the OS refuses (no privilege, not Linux) logs a warning and is skipped. With
+    `spin` (the loop never sleeps) a SCHED_FIFO priority that took effect is checked against the
+    kernel's RT throttling (`rt_throttle_warning`, read from `proc_kernel`).
     """
     if cpus:
         try:
@@ -185,6 +221,10 @@ def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None]) -
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             log(f"SCHED_FIFO priority {priority}")
+            warning = rt_throttle_warning(spin, _read_text(os.path.join(proc_kernel, "sched_rt_runtime_us")),
+                                          _read_text(os.path.join(proc_kernel, "sched_rt_period_us")))
+            if warning is not None:
+                log(warning)
         except (OSError, AttributeError, PermissionError) as exc:
             log(f"warning: cannot set SCHED_FIFO priority {priority}: {exc}")
         try:

@@ -315,7 +315,8 @@ class Daemon:
 
     def _loop(self) -> None:
         cfg = self.cfg
-        apply_realtime(cfg.controller.realtime_priority, list(cfg.controller.cpu_affinity), log)
+        apply_realtime(cfg.controller.realtime_priority, list(cfg.controller.cpu_affinity), log,
+                       spin=cfg.controller.timing == "spin" and not self.flight.lockstep)
         self._banner()
         fl, rep = self.flight, self.reporter
         now = self.clock()

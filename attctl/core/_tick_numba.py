@@ -31,7 +31,7 @@ _INF = math.inf
  W_MAX, N_PARAMS) = range(42)
 
 LAW_CBSC, LAW_SFTBSC, LAW_NFTBSC = 0, 1, 2
-SFTBSC_Z_FLOOR = 1e-15  # attctl.core.laws.SFTBSC_Z_FLOOR (checked equal by the kernel's test)
+SFTBSC_Z_FLOOR = 1e-15  # attctl.core.shaping.SFTBSC_Z_FLOOR (checked equal by the kernel's test)
 
 
 @jit
@@ -65,13 +65,13 @@ def _filter_axis(P, n, h, tg, ff, ang, rate, acc):
 
 @jit
 def _pow_neg(x, e):
-    # attctl.core.laws._pow_neg: x**e, +inf on overflow (libm pow returns it)
+    # attctl.core.shaping._pow_neg: x**e, +inf on overflow (libm pow returns it)
     return x**e
 
 
 @jit
 def _shape(law, z, a, width):
-    # attctl.core.laws._shape_cbsc / _shape_sftbsc / _shape_nftbsc: (φ(z), φ′(z))
+    # attctl.core.shaping._shape_cbsc / _shape_sftbsc / _shape_nftbsc: (φ(z), φ′(z))
     if law == LAW_CBSC:
         return z, 1.0
     if law == LAW_SFTBSC:
@@ -105,7 +105,7 @@ def _shape(law, z, a, width):
 
 @jit
 def _sig(z, a):
-    # attctl.core.laws.sig_scalar
+    # attctl.core.shaping.sig_scalar
     if z > 0.0:
         return z**a
     if z < 0.0:

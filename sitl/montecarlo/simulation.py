@@ -38,12 +38,13 @@ import numpy as np
 
 from attctl.core.allocation import Mixer, wrench
 from attctl.core.angles import wrap_angle
-from attctl.core.laws import PAPER_LAWS, SFTBSC_Z_FLOOR, AttitudeState, BacksteppingLaw, LawOutput, Reference
+from attctl.core.laws import PAPER_LAWS, AttitudeState, BacksteppingLaw, LawOutput, Reference
 from attctl.core.metrics import MetricsAccumulator
 from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
 from attctl.core.registry import make_law
 from attctl.core.rotors import RotorLag
+from attctl.core.shaping import SFTBSC_Z_FLOOR
 from sitl.montecarlo.compiled import KERNELS
 from sitl.montecarlo.config import MonteCarloConfig
 from sitl.montecarlo.draws import CounterNoise, Draws, noise_constants

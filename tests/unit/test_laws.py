@@ -12,18 +12,11 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from attctl.core.laws import (
-    PAPER_LAWS,
-    AttitudeState,
-    LawParams,
-    Reference,
-    law_torque,
-    parse_exponent,
-    shaping,
-)
+from attctl.core.laws import PAPER_LAWS, AttitudeState, LawParams, Reference, law_torque, parse_exponent
 from attctl.core.model import Airframe, lumped_dynamics
 from attctl.core.reference import paper_trajectory
 from attctl.core.registry import make_law
+from attctl.core.shaping import shaping
 
 # Section IV values, spelled out (not read from attctl).
 JXX, JYY, JZZ = 3.83e-3, 3.67e-3, 7.32e-3  # kg·m²

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from attctl.core.laws import PAPER_LAWS, LawParams, shaping
+from attctl.core.laws import PAPER_LAWS, LawParams
 from attctl.core.lyapunov import (
     V_dot_bound,
     bound_M,
@@ -24,6 +24,7 @@ from attctl.core.lyapunov import (
 )
 from attctl.core.model import Airframe
 from attctl.core.reference import paper_trajectory
+from attctl.core.shaping import shaping
 from sitl.experiments import OfflineRun, plant_params, simulate_paper
 from sitl.plant import PAPER_X0, paper_rhs
 

@@ -17,7 +17,8 @@ import pytest
 from attctl.config import AttctlConfig, ConfigError, load_config
 from attctl.controller import AttitudeController
 from attctl.core import tick_kernel
-from attctl.core.laws import SFTBSC_Z_FLOOR, AttitudeState
+from attctl.core.laws import AttitudeState
+from attctl.core.shaping import SFTBSC_Z_FLOOR
 from attctl.params import LiveSettings, set_param
 from attctl.setpoint import Setpoint
 

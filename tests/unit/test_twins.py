@@ -20,19 +20,11 @@ from hypothesis import strategies as st
 from attctl.core.allocation import Mixer, ScalarMixer
 from attctl.core.angles import wrap_angle
 from attctl.core.angles import wrap_angle_scalar as wrap
-from attctl.core.laws import (
-    PAPER_LAWS,
-    SFTBSC_Z_FLOOR,
-    AttitudeState,
-    LawParams,
-    Reference,
-    ScalarBacksteppingLaw,
-    law_torque,
-    shaping,
-)
+from attctl.core.laws import PAPER_LAWS, AttitudeState, LawParams, Reference, ScalarBacksteppingLaw, law_torque
 from attctl.core.model import Airframe, lumped_dynamics
 from attctl.core.reference import FilterParams, ScalarFilter, SetpointFilter, paper_trajectory
 from attctl.core.reference import paper_reference_scalar as paper_reference
+from attctl.core.shaping import SFTBSC_Z_FLOOR, shaping
 from sitl.experiments import plant_params, simulate_paper
 from sitl.plant import PAPER_X0, paper_step
 

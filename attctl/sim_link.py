@@ -105,7 +105,7 @@ class SimLink:
         link = self.link
         assert link is not None
         if link.remote is not None:
-            return mio._same_addr(addr, link.remote)
+            return mio.same_addr(addr, link.remote)
         if self._peer is None or now - self._peer_seen > state_timeout:
             self._peer = addr
         if addr == self._peer:

@@ -60,7 +60,7 @@ class GcsLink:
     def is_target(self, now: float, addr: tuple) -> bool:
         """True when a broadcast on this link already reaches `addr`."""
         assert self.udp is not None
-        return any(mio._same_addr(addr, a) for a in self.udp.targets(now))
+        return any(mio.same_addr(addr, a) for a in self.udp.targets(now))
 
     def close(self) -> None:
         if self.udp is not None:

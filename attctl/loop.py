@@ -220,13 +220,14 @@ def apply_realtime(priority: int, cpus: list[int], log: Callable[[str], None], s
     if priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError, PermissionError) as exc:
+            log(f"warning: cannot set SCHED_FIFO priority {priority}: {exc}")
+        else:
             log(f"SCHED_FIFO priority {priority}")
             warning = rt_throttle_warning(spin, _read_text(os.path.join(proc_kernel, "sched_rt_runtime_us")),
                                           _read_text(os.path.join(proc_kernel, "sched_rt_period_us")))
             if warning is not None:
                 log(warning)
-        except (OSError, AttributeError, PermissionError) as exc:
-            log(f"warning: cannot set SCHED_FIFO priority {priority}: {exc}")
         try:
             import ctypes
 

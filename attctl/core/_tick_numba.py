@@ -17,6 +17,8 @@ import math
 
 import numba
 
+from attctl.core.allocation import YAW_TIE_REL as _YAW_TIE_REL
+
 jit = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 _PI = math.pi
@@ -154,9 +156,10 @@ def _min4(a, b, c, d):
 def _yaw_room(span, di, dj, ei, ej, g):
     # one unordered rotor pair of ScalarMixer.allocate's yaw step
     b = ei - ej
-    if b > 1e-300:
+    lim_b = _YAW_TIE_REL * (abs(ei) + abs(ej))
+    if b > lim_b:
         gp = (span - (di - dj)) / b
-    elif b < -1e-300:
+    elif b < -lim_b:
         gp = (span - (dj - di)) / (ej - ei)
     else:
         return g

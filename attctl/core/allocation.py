@@ -36,6 +36,18 @@ from attctl.core.model import Airframe
 #: arithmetic finite for absurd inputs and is far beyond any airframe.
 DEMAND_LIMIT = 1e6
 
+#: Entries of the inverse effectiveness smaller than this, relative to the largest entry of their
+#: column, are set to exactly 0 (as PX4's ControlAllocationPseudoInverse clears the small elements of
+#: its mix). A numerical inverse leaves ~1e-16 where the geometry has a zero (eq. (4)'s roll column on
+#: rotors 1 and 3); that noise decided near-ties of the desaturation differently on CPUs whose matmul
+#: rounds differently (FMA / SIMD width), moving a rotor's thrust by up to 0.5 %.
+CLEAN_REL = 1e-9
+
+#: Two rotors whose yaw contributions agree to this relative tolerance spin the same way: the yaw
+#: step does not change their difference, so the pair puts no bound on yaw (|e_i − e_j| ≤
+#: YAW_TIE_REL·(|e_i| + |e_j|) in every form of the yaw step).
+YAW_TIE_REL = 1e-9
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
@@ -51,6 +63,14 @@ def effectiveness(arm_length: float, yaw_ratio: float) -> np.ndarray:
             [-b, b, -b, b],
         ]
     )
+
+
+def clean_inverse(m_inv: np.ndarray) -> np.ndarray:
+    """`m_inv` with every entry below CLEAN_REL × its column's largest magnitude set to exactly 0."""
+    out = np.array(m_inv, dtype=float)
+    col_max = np.abs(out).max(axis=0, keepdims=True)
+    out[np.abs(out) <= CLEAN_REL * col_max] = 0.0
+    return out
 
 
 def wrench(thrusts: np.ndarray, arm_length: float, yaw_ratio: float,
@@ -118,7 +138,7 @@ class Mixer:
         self.yaw_ratio = float(yaw_ratio)
         self.c = float(thrust_coeff)
         self.M = effectiveness(arm_length, yaw_ratio)
-        self.M_inv = np.linalg.inv(self.M)
+        self.M_inv = clean_inverse(np.linalg.inv(self.M))
         if np.ndim(rotor_speed_min) == 0 and np.ndim(rotor_speed_max) == 0:
             if not (0 <= rotor_speed_min < rotor_speed_max):
                 raise ValueError("need 0 <= rotor_speed_min < rotor_speed_max")
@@ -186,7 +206,7 @@ class Mixer:
         d_y = torque[..., 2:3] * self._y  # (..., 4)
         a_diff = d_rp[..., self._pi] - d_rp[..., self._pj]
         b_diff = d_y[..., self._pi] - d_y[..., self._pj]
-        pos = b_diff > 1e-300
+        pos = b_diff > YAW_TIE_REL * (np.abs(d_y[..., self._pi]) + np.abs(d_y[..., self._pj]))
         with np.errstate(over="ignore"):  # a huge ratio only means "no limit from this pair"
             g_pair = np.where(pos, (span_r - a_diff) / np.where(pos, b_diff, 1.0), np.inf)
         g = np.clip(g_pair.min(axis=-1), 0.0, 1.0)
@@ -223,7 +243,7 @@ class ScalarMixer:
         self.arm_length = float(arm_length)
         self.yaw_ratio = float(yaw_ratio)
         self.c = float(thrust_coeff)
-        m_inv = np.linalg.inv(effectiveness(arm_length, yaw_ratio))  # the same inverse as Mixer's
+        m_inv = clean_inverse(np.linalg.inv(effectiveness(arm_length, yaw_ratio)))  # the same as Mixer's
         self.rotor_speed_min = float(rotor_speed_min)
         self.rotor_speed_max = float(rotor_speed_max)
         self.t_min = self.c * rotor_speed_min**2
@@ -277,15 +297,18 @@ class ScalarMixer:
         # 2. yaw: largest g in [0, 1] with spread(d_rp + g·d_y) <= span, i.e. for every ordered pair
         # (i, j) with b = y_i − y_j > 0: g <= (span − (d_i − d_j)) / b. The pair (j, i) has exactly
         # the negated differences, so each unordered pair is looked at once, in its positive order.
+        # A pair whose yaw contributions tie (same spin direction) bounds nothing.
+        tie = YAW_TIE_REL
         y0, y1, y2, y3 = self._y
         e0, e1, e2, e3 = uy * y0, uy * y1, uy * y2, uy * y3
         g = math.inf
         for di, dj, ei, ej in ((d0, d1, e0, e1), (d0, d2, e0, e2), (d0, d3, e0, e3),
                                (d1, d2, e1, e2), (d1, d3, e1, e3), (d2, d3, e2, e3)):
             b = ei - ej
-            if b > 1e-300:
+            lim_b = tie * (abs(ei) + abs(ej))
+            if b > lim_b:
                 gp = (span - (di - dj)) / b
-            elif b < -1e-300:
+            elif b < -lim_b:
                 gp = (span - (dj - di)) / (ej - ei)
             else:
                 continue

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from attctl.core.allocation import Mixer, effectiveness
+from attctl.core.allocation import Mixer, ScalarMixer, clean_inverse, effectiveness
 
 ARM, C, B = 0.232, 3.13e-5, 7.5e-7 / 3.13e-5  # m, N·s², m
 W_MAX = 400.0  # rad/s
@@ -103,9 +103,12 @@ def test_roll_pitch_scaled_keeping_ratio(mixer: Mixer) -> None:
         assert np.dot(rp, torque[:2]) > 0
         t = _thrusts(mixer, al.rotor_speed)
         assert t.max() - t.min() == pytest.approx(_span(mixer), rel=1e-9)  # full authority used
-        # yaw gets at most what is commanded, never the opposite sign
-        assert abs(al.torque[2]) <= abs(torque[2]) + 1e-12
-        assert al.torque[2] * torque[2] >= 0
+        # yaw gets at most what is commanded, never the opposite sign beyond the rounding of the
+        # forward map: u4 = b·(T2 − T1 − T3 + T4) of four thrusts ≤ T_max cancels to at most
+        # 4·b·T_max·2⁻⁵² (≈ 5e-17 N·m here) when no yaw is realised.
+        sign_tol = 4 * B * T_MAX * np.finfo(float).eps
+        assert abs(al.torque[2]) <= abs(torque[2]) + sign_tol
+        assert al.torque[2] * np.sign(torque[2]) >= -sign_tol
 
 
 def test_max_roll_authority() -> None:
@@ -148,3 +151,43 @@ def test_scalar_nan_demand() -> None:
 def test_bad_bounds_rejected(lo: float, hi: float) -> None:
     with pytest.raises(ValueError, match="rotor_speed"):
         Mixer(ARM, C, B, lo, hi)
+
+
+def test_inverse_has_exact_zeros_where_eq4_has_them() -> None:
+    """The roll column has no part on rotors 1 and 3, the pitch column none on rotors 2 and 4: exactly 0,
+    not the ~1e-16 a numerical inverse leaves (that noise decided desaturation ties CPU by CPU)."""
+    m_inv = clean_inverse(np.linalg.inv(effectiveness(ARM, B)))
+    assert m_inv[0, 1] == 0.0 and m_inv[2, 1] == 0.0
+    assert m_inv[1, 2] == 0.0 and m_inv[3, 2] == 0.0
+    np.testing.assert_allclose(effectiveness(ARM, B) @ m_inv, np.eye(4), atol=1e-12)
+    # same spin, same yaw share up to the inverse's rounding: the yaw step takes such pairs as a tie
+    assert m_inv[0, 3] == pytest.approx(m_inv[2, 3], rel=1e-12)
+    assert m_inv[1, 3] == pytest.approx(m_inv[3, 3], rel=1e-12)
+
+
+@pytest.mark.parametrize("w_min", [0.0, 100.0])
+def test_desaturation_is_continuous_at_the_roll_pitch_boundary(w_min: float) -> None:
+    """Demands whose roll/pitch spread fills the thrust range exactly (the tie where the yaw step's room is
+    rounding noise): moving the demand by a few ulps, or evaluating it in the scalar instead of the array
+    form, moves no rotor thrust by more than 1e-9 × T_max. Before the inverse was cleaned, 6 of 16,000 random
+    demands moved a rotor by up to 0.47 % on an AMD EPYC host."""
+    mixer, scalar = Mixer(ARM, C, B, w_min, W_MAX), ScalarMixer(ARM, C, B, w_min, W_MAX)
+    span = mixer.t_max - mixer.t_min
+    rng = np.random.default_rng(5)
+    n = 2000
+    ang = rng.uniform(-np.pi, np.pi, n)
+    # |T1 − T3| and |T2 − T4| are u3/l and u2/l; the spread fills the span when the larger of them equals it
+    u_rp = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    u_rp *= (span * ARM / np.abs(u_rp).max(axis=1))[:, None]
+    yaw = rng.uniform(-0.02, 0.02, n)
+    thrust = rng.uniform(0.0, 4 * mixer.t_max, n)
+    base = np.column_stack([u_rp, yaw])
+    tol = 1e-9 * mixer.t_max
+    ref = _thrusts(mixer, mixer.allocate(thrust, base).rotor_speed)
+    for k in (-3, -1, 1, 3):
+        moved = base + k * np.spacing(np.abs(base))
+        got = _thrusts(mixer, mixer.allocate(thrust, moved).rotor_speed)
+        assert np.abs(got - ref).max() <= tol, k
+    for i in range(0, n, 7):
+        w, *_ = scalar.allocate(float(thrust[i]), tuple(base[i]))
+        assert np.abs(C * np.asarray(w) ** 2 - ref[i]).max() <= tol, i

@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 
 from attctl.core.allocation import ScalarMixer
 from attctl.core.angles import wrap_angle_scalar
-from attctl.core.laws import AttitudeState, Law, Reference
+from attctl.core.laws import AttitudeState, Law, LawParams, Reference
 from attctl.core.lyapunov import LyapunovMonitor, LyapunovSample, bound_M, bound_M_smooth
 from attctl.core.model import Airframe
 from attctl.core.reference import ScalarFilter, paper_reference_scalar, substeps
@@ -54,15 +54,20 @@ class TickOutput(NamedTuple):
     lyapunov: LyapunovSample | None = None  # the live certificate, for the laws it applies to
 
 
-def lyapunov_monitor(s: LiveSettings) -> LyapunovMonitor | None:
-    """The live Lyapunov monitor of the law in `s` (eqs. 17–19, Lemma 2): NFTBSC with the paper's M,
-    SNFTBSC with its M_ε; None for the laws the analysis does not cover (CBSC, SFTBSC)."""
-    lp = s.law_params()
-    if s.law == "nftbsc":
-        return LyapunovMonitor(bound_M(lp.k1, lp.s, lp.smoothing_width), lp.k1, lp.k2, lp.s)
-    if s.law == "snftbsc":
-        return LyapunovMonitor(bound_M_smooth(lp.k1, lp.k2, lp.s, lp.smooth_eps), lp.k1, lp.k2, lp.s)
+def lyapunov_bounds(law: str, lp: LawParams) -> tuple[float, float, float, float] | None:
+    """(M, k1, k2, s) of the live Lyapunov certificate of `law` (eqs. 17–19, Lemma 2): NFTBSC with the paper's
+    M, SNFTBSC with its M_ε; None for the laws the analysis does not cover (CBSC, SFTBSC)."""
+    if law == "nftbsc":
+        return bound_M(lp.k1, lp.s, lp.smoothing_width), lp.k1, lp.k2, lp.s
+    if law == "snftbsc":
+        return bound_M_smooth(lp.k1, lp.k2, lp.s, lp.smooth_eps), lp.k1, lp.k2, lp.s
     return None
+
+
+def lyapunov_monitor(s: LiveSettings) -> LyapunovMonitor | None:
+    """The live Lyapunov monitor of the law in `s` (`lyapunov_bounds`), None where none applies."""
+    b = lyapunov_bounds(s.law, s.law_params())
+    return None if b is None else LyapunovMonitor(*b)
 
 
 class AttitudeController:
@@ -85,6 +90,7 @@ class AttitudeController:
         self.monitor = lyapunov_monitor(settings)
         self.filter = ScalarFilter(settings.filter_params())
         self._version = settings.version
+        self._law_params = settings.law_params()
         self._kernel: Callable[..., Any] | None = None
         self._step: Callable[..., Any] | None = None  # the kernel, when it covers the law
         self._kparams: Any = None
@@ -115,14 +121,29 @@ class AttitudeController:
                         signed_drag=self.signed_drag)
 
     def configure(self, settings: LiveSettings) -> None:
-        """Apply changed parameters (a no-op when `settings.version` is the one applied)."""
+        """Apply changed parameters, each consumer only when what it uses changed (a no-op when
+        `settings.version` is the one applied): a new law (ATC_LAW) is built afresh, with a new Lyapunov
+        monitor; new gains go into the running law and monitor (`set_params`, `set_bounds`), which keep
+        their state (SNFTBSC's disturbance estimate, the entry times); new filter limits go into the
+        running setpoint filter. Stream rates, timeouts and tilt limits are not the controller's."""
         if settings.version == self._version:
             return
-        self.settings = settings
-        self.law = self._make_law(settings)
-        self.monitor = lyapunov_monitor(settings)
+        old, self.settings, self._version = self.settings, settings, settings.version
+        lp = settings.law_params()
+        if settings.law != old.law:
+            self.law = self._make_law(settings)
+            self.monitor = lyapunov_monitor(settings)
+        elif lp != self._law_params:
+            self.law.set_params(lp)
+            b = lyapunov_bounds(settings.law, lp)
+            if self.monitor is not None and b is not None:
+                self.monitor.set_bounds(*b)
+        else:
+            self._law_params = lp
+            if settings.filter_params() == old.filter_params():
+                return
+        self._law_params = lp
         self.filter.params = settings.filter_params()
-        self._version = settings.version
         self._bind_kernel()
 
     def reset(self, angles: Vec3, rates: Vec3) -> None:

@@ -96,6 +96,9 @@ class Law(Protocol):
     def reset(self) -> None:
         """Forget internal state (mode entry, arming, failsafe recovery)."""
 
+    def set_params(self, params: LawParams) -> None:
+        """New gains from the next step on; internal state (observers, filters) is kept."""
+
     def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
         """Torques for `state` against `ref` at control-clock time t (s)."""
 
@@ -251,6 +254,10 @@ class BacksteppingLaw:
     def reset(self) -> None:
         """Forget internal state (none for these laws)."""
 
+    def set_params(self, params: LawParams) -> None:
+        """New gains from the next step on."""
+        self.params = params
+
     def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
         """Torques for state (angles rad, rates rad/s) at time t (s) against `ref`."""
         u, z1, z2 = law_torque(
@@ -275,12 +282,8 @@ class ScalarBacksteppingLaw:
         if name not in PAPER_LAWS:
             raise KeyError(f"unknown law {name!r}; choose one of {', '.join(PAPER_LAWS)}")
         self.name = name
-        self.params = params
         self.airframe = airframe
-        self._a = params.a
-        self._k1 = float(params.k1)
-        self._k2 = float(params.k2)
-        self._width = float(params.smoothing_width)
+        self.set_params(params)
         self._j: Vec3 = tuple(float(v) for v in airframe.inertia)  # type: ignore[assignment]
         self._drag: Vec3 = tuple(float(v) for v in airframe.drag)  # type: ignore[assignment]
         self._jr_or = float(np.asarray(airframe.rotor_inertia) * np.asarray(airframe.residual_rotor_speed))
@@ -289,6 +292,14 @@ class ScalarBacksteppingLaw:
 
     def reset(self) -> None:
         """Forget internal state (none for these laws)."""
+
+    def set_params(self, params: LawParams) -> None:
+        """New gains from the next step on."""
+        self.params = params
+        self._a = params.a
+        self._k1 = float(params.k1)
+        self._k2 = float(params.k2)
+        self._width = float(params.smoothing_width)
 
     def constants(self) -> tuple[float, ...]:
         """What `step` computes with: k1, k2 (1/s), a, l (rad), J (kg·m², 3), drag (N·m·s², 3), Jr·Ω_r (kg·m²/s)."""
@@ -348,6 +359,9 @@ class EulerKinematicsLaw:
     def reset(self) -> None:
         self.inner.reset()
 
+    def set_params(self, params: LawParams) -> None:
+        self.inner.set_params(params)
+
     def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
         angles = np.asarray(state.angles, dtype=float)
         rates = np.asarray(state.rates, dtype=float)
@@ -380,6 +394,9 @@ class ScalarEulerKinematicsLaw:
 
     def reset(self) -> None:
         self.inner.reset()
+
+    def set_params(self, params: LawParams) -> None:
+        self.inner.set_params(params)
 
     def step(self, t: float, state: AttitudeState, ref: Reference) -> LawOutput:
         angles, rates = state

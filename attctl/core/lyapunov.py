@@ -116,9 +116,14 @@ class LyapunovMonitor:
     `update(t, z1, z2)` every tick (t control clock s, z1 rad, z2 rad/s) → `LyapunovSample`."""
 
     def __init__(self, M: float, k1: float, k2: float, s: float, theta: float = 0.5) -> None:
+        self.set_bounds(M, k1, k2, s, theta)
+        self.reset()
+
+    def set_bounds(self, M: float, k1: float, k2: float, s: float, theta: float = 0.5) -> None:
+        """New gains (a live parameter change): the region and the settling bounds of the next start are
+        recomputed; the entry times and the axes already reported are kept."""
         self.M, self.k1, self.k2, self.s, self.theta = M, k1, k2, s, theta
         self.V_region = region_V_from_M(M, k1, k2, s, theta)
-        self.reset()
 
     def reset(self) -> None:
         self._t0: float | None = None

@@ -79,6 +79,10 @@ class SNFTBSCLaw:
         self._drag = airframe.drag_array
         self.reset()
 
+    def set_params(self, params: LawParams) -> None:
+        """New gains from the next step on; the observer's estimates are kept."""
+        self.params = params
+
     def reset(self) -> None:
         self.w_hat: np.ndarray | None = None
         self.d_hat: np.ndarray | None = None
@@ -127,14 +131,18 @@ class ScalarSNFTBSCLaw:
     name = NAME
 
     def __init__(self, params: LawParams, airframe: Airframe) -> None:
-        self.params = params
         self.airframe = airframe
-        self._a, self._k1, self._k2 = params.a, float(params.k1), float(params.k2)
-        self._eps, self._wo = float(params.smooth_eps), float(params.observer_bw)
+        self.set_params(params)
         self._j = tuple(float(v) for v in airframe.inertia)
         self._drag = tuple(float(v) for v in airframe.drag)
         self._jr_or = float(np.asarray(airframe.rotor_inertia) * np.asarray(airframe.residual_rotor_speed))
         self.reset()
+
+    def set_params(self, params: LawParams) -> None:
+        """New gains from the next step on; the observer's estimates are kept."""
+        self.params = params
+        self._a, self._k1, self._k2 = params.a, float(params.k1), float(params.k2)
+        self._eps, self._wo = float(params.smooth_eps), float(params.observer_bw)
 
     def reset(self) -> None:
         self.w_hat: list[float] | None = None

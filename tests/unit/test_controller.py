@@ -110,3 +110,50 @@ def test_non_finite_torque_is_never_emitted() -> None:
     out = ctl.update(0.0, 1e-3, AttitudeState((0.0, 0.0, 0.0), (math.nan, 0.0, 0.0)), "HOLD", 0.0, None, True)
     assert all(math.isfinite(c) and 0.0 <= c <= 1.0 for c in out.controls)
     assert ctl.counters["nonfinite_torque"] == 1
+
+
+def _fly(ctl: AttitudeController, t0: float, n: int) -> None:
+    """n ticks of 1 ms in TRAJECTORY from a tilted, spinning state (the observer has something to estimate)."""
+    for k in range(n):
+        t = t0 + k * 1e-3
+        ctl.update(t, 1e-3, AttitudeState((0.3, -0.2, 0.1), (0.5, 0.2, -0.1)), "TRAJECTORY", 0.0, None, True)
+
+
+def test_a_stream_rate_change_in_flight_keeps_the_law_and_its_estimate() -> None:
+    """PARAM_SET ATC_SR_ATT (a telemetry rate) is not the controller's: the law object, SNFTBSC's disturbance
+    estimate and the Lyapunov monitor stay as they are (on main it rebuilt all three: d̂ went to [0, 0, 0])."""
+    ctl, live = _controller("controller.law=snftbsc")
+    _fly(ctl, 0.0, 50)
+    law, monitor = ctl.law, ctl.monitor
+    d_hat = list(law.d_hat)  # type: ignore[attr-defined]
+    assert any(abs(v) > 1e-3 for v in d_hat)
+    ctl.configure(set_param(live, "ATC_SR_ATT", 10.0))
+    assert ctl.law is law and ctl.monitor is monitor
+    assert list(law.d_hat) == d_hat  # type: ignore[attr-defined]
+
+
+def test_a_gain_change_in_flight_goes_into_the_running_law() -> None:
+    """PARAM_SET ATC_K1 pushes the gain into the running SNFTBSC (its setter): the estimate is kept and the
+    next tick computes with the new gain — the same torque as a law built with that gain and the same state."""
+    ctl, live = _controller("controller.law=snftbsc")
+    _fly(ctl, 0.0, 50)
+    law, monitor = ctl.law, ctl.monitor
+    d_hat = list(law.d_hat)  # type: ignore[attr-defined]
+    live2 = set_param(live, "ATC_K1", 3.5)
+    ctl.configure(live2)
+    assert ctl.law is law and ctl.monitor is monitor and list(law.d_hat) == d_hat  # type: ignore[attr-defined]
+    assert law.params.k1 == 3.5 and monitor is not None and monitor.k1 == 3.5
+    # the same law, built with k1 = 3.5 and given the running one's observer state, gives the same torque
+    twin, _ = _controller("controller.law=snftbsc", "controller.k1=3.5")
+    for name in ("w_hat", "d_hat", "_u_prev", "_t_prev"):
+        setattr(twin.law, name, _copy(getattr(law, name)))
+    state = AttitudeState((0.3, -0.2, 0.1), (0.5, 0.2, -0.1))
+    a = ctl.update(0.05, 1e-3, state, "TRAJECTORY", 0.0, None, True)
+    b = twin.update(0.05, 1e-3, state, "TRAJECTORY", 0.0, None, True)
+    assert a.torque_cmd == b.torque_cmd
+    assert a.torque_cmd != _controller("controller.law=snftbsc")[0].update(
+        0.05, 1e-3, state, "TRAJECTORY", 0.0, None, True).torque_cmd
+
+
+def _copy(v: object) -> object:
+    return list(v) if isinstance(v, list) else v

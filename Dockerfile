@@ -27,14 +27,14 @@ COPY attctl ./attctl
 COPY sitl ./sitl
 # attctl alone (its dependencies are all locked above); a smoke test; then what only the build needs
 # leaves the environment: pip and setuptools, and the test suites that numpy and others ship.
-# /opt/attctl/configs: the shipped configs (package data, attctl.config.packaged_configs(); `python -I`: not
+# /opt/attctl/configs: the shipped configs (package data, attctl.config.sections.packaged_configs(); `python -I`: not
 # the source tree in the working directory).
 RUN /opt/attctl/bin/pip install --no-cache-dir --no-deps --no-build-isolation . \
     && /opt/attctl/bin/pip check \
     && /opt/attctl/bin/attctl --help > /dev/null \
     && /opt/attctl/bin/pip uninstall --yes --quiet setuptools pip \
     && find /opt/attctl/lib -depth -type d -name tests -path '*/site-packages/*' -exec rm -rf {} + \
-    && ln -s "$(/opt/attctl/bin/python -I -c 'from attctl.config import packaged_configs; print(packaged_configs())')" \
+    && ln -s "$(/opt/attctl/bin/python -I -c 'from attctl.config.schema import packaged_configs; print(packaged_configs())')" \
         /opt/attctl/configs \
     && /opt/attctl/bin/python -I -c 'import pathlib; from sitl.montecarlo.config import DEFAULT_CONFIG as c; \
         p = pathlib.Path("/opt/attctl/configs/montecarlo.yaml").resolve(); \

@@ -14,13 +14,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from attctl.config import AttctlConfig, ConfigError, load_config, to_dict
-from attctl.logs import FORMATS, LEVELS, setup_logging
+from attctl.config.schema import ConfigError, load_config, to_dict
+from attctl.config.sections import AttctlConfig
+from attctl.daemon.logs import FORMATS, LEVELS, setup_logging
 
 #: Subcommands whose module parses its own arguments: name → (module, help).
 DELEGATED = {
     "sitl": ("sitl.cli", "the plant emulator served over MAVLink/UDP (same as python -m sitl)"),
-    "telemetry": ("attctl.telemetry.cli", "subscribe to the Zenoh telemetry and print it"),
+    "telemetry": ("attctl.telemetry.tool.cli", "subscribe to the Zenoh telemetry and print it"),
     "montecarlo": ("sitl.montecarlo.cli", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo.cli", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
     "bench": ("attctl.bench.cli", "performance figures"),
@@ -120,7 +121,7 @@ class _StopSignals:
 
     def __init__(self) -> None:
         self.count = 0
-        self.daemon = None  # the attctl.service.Daemon, once built
+        self.daemon = None  # the attctl.daemon.service.Daemon, once built
         signal.signal(signal.SIGINT, self)
         signal.signal(signal.SIGTERM, self)
 
@@ -146,8 +147,8 @@ def _print_config(cfg: AttctlConfig) -> None:
 
 def cmd_run(argv: Sequence[str]) -> int:
     """`attctl run`: 0 on a clean stop, 2 for a config error or a port in use, 1 for a runtime failure."""
-    from attctl import mavlink_io as mio
-    from attctl.service import Daemon
+    from attctl.daemon.service import Daemon
+    from attctl.mavlink.udp import LinkError
 
     args = _run_parser().parse_args(argv)
     setup_logging(args.log_level, args.log_format)
@@ -168,7 +169,7 @@ def cmd_run(argv: Sequence[str]) -> int:
         return 0
     try:
         daemon.open()
-    except mio.LinkError as exc:
+    except LinkError as exc:
         daemon.shutdown()
         print(f"attctl run: {exc}", file=sys.stderr)
         return 2

@@ -37,7 +37,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from attctl.telemetry.encoding import encode_json  # noqa: E402
-from attctl.telemetry.recording import McapRecorder  # noqa: E402
 from attctl.telemetry.session import (  # noqa: E402
     EPHEMERAL_LOOPBACK,
     declare_json_publisher,
@@ -45,7 +44,8 @@ from attctl.telemetry.session import (  # noqa: E402
     open_session,
     zenoh_config_json,
 )
-from attctl.telemetry.sinks import decode  # noqa: E402
+from attctl.telemetry.tool.recording import McapRecorder  # noqa: E402
+from attctl.telemetry.tool.sinks import decode  # noqa: E402
 
 RATES_HZ = (100, 500, 1000, 2000, 5000, 10000, 20000, 40000)
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from attctl.config import build, to_dict  # noqa: E402
+from attctl.config.schema import build, to_dict  # noqa: E402
 from sitl import montecarlo as mc  # noqa: E402
 from sitl.montecarlo.config import MonteCarloConfig  # noqa: E402
 

@@ -3,7 +3,7 @@
     .venv/bin/python bench/sitl_bench.py [--steps 20000] [--runs 5] [--json FILE]
 
 Lockstep: the SITL runs as a real subprocess (`python -m sitl --set sim.speed=max` on an
-OS-chosen loopback port it reports); a minimal client (sitl.client.SimClient: attctl.mavlink_io only)
+OS-chosen loopback port it reports); a minimal client (sitl.client.SimClient: attctl.mavlink.codec only)
 answers each state with a HIL_ACTUATOR_CONTROLS. Figures are medians over --runs runs of
 --steps steps each, for the `fast` client (pre-built decoders) and the `codec` client
 (MavCodec.decode, i.e. pymavlink parsing), and for both plant models.

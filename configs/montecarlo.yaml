@@ -31,7 +31,7 @@ gains:                     # shared by the three laws: the paper's k1 = k2 = 2, 
   smooth_eps: 0.1            # attctl's own SNFTBSC only: ε of its regularised powers (rad, rad/s)
   observer_bandwidth: 12.0   # SNFTBSC only: disturbance-observer bandwidth, rad/s
 # airframe: the NOMINAL airframe (what the law knows and the plant's base values) is the
-#   controller's `airframe` section of configs/default.yaml (attctl.config.AirframeConfig:
+#   controller's `airframe` section of configs/default.yaml (attctl.config.sections.AirframeConfig:
 #   section IV inertia, k4..k6, Jr = 6e-5, Ω_r = 10; EPFL OS4 mass, arm, c, b; Ω_max 400 rad/s);
 #   give an `airframe:` mapping here, with the same keys, to change it.
 draws:

@@ -12,7 +12,7 @@
 #   attctl run -c configs/signed.yaml
 #   mavproxy.py --master udpin:127.0.0.1:14550 --cmd "signing setup my long passphrase"   # passphrase form
 #
-# The file holds 32 raw bytes, 64 hex digits or a passphrase (attctl.mavlink_io.signing_key_from_file).
+# The file holds 32 raw bytes, 64 hex digits or a passphrase (attctl.mavlink.codec.signing_key_from_file).
 signing:
   key_file: attctl-signing.key   # relative to the working directory
   link_id: 1                     # our signing link id on the GCS link; the offboard link uses 2

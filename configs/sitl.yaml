@@ -20,7 +20,7 @@ sim:
   status_period: 10.0      # status line with the counters on stderr every this many wall s (0 = off)
   duration: 0.0            # exit 0 when sim time reaches this, s (0 = run until SIGINT/SIGTERM)
 
-# The controller's airframe section (attctl.config.AirframeConfig, same keys and defaults as
+# The controller's airframe section (attctl.config.sections.AirframeConfig, same keys and defaults as
 # configs/default.yaml), so that the plant flies the parameters the controller assumes.
 airframe:
   inertia:                 # Jxx, Jyy, Jzz, kg·m² (section IV)

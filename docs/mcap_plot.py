@@ -2,7 +2,7 @@
 
     python docs/mcap_plot.py FLIGHT.mcap [-o docs/foxglove-mcap.png] [--prefix attctl/1]
 
-Same panels, same message paths (attctl.telemetry.layout.PANELS), same x axis as the layout's Plot panels:
+Same panels, same message paths (attctl.telemetry.tool.layout.PANELS), same x axis as the layout's Plot panels:
 receive time (the MCAP log time) in seconds since the first message of the file. Reads files cut short
 too (a recorder killed with SIGKILL), up to their last chunk. Needs the plot and mcap extras.
 """
@@ -23,8 +23,8 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from attctl.telemetry.layout import PANELS, evaluate, full_path, parse_path  # noqa: E402
-from attctl.telemetry.recording import read_mcap  # noqa: E402
+from attctl.telemetry.tool.layout import PANELS, evaluate, full_path, parse_path  # noqa: E402
+from attctl.telemetry.tool.recording import read_mcap  # noqa: E402
 
 
 def load(path: Path) -> dict[str, list[tuple[int, dict]]]:

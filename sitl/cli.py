@@ -12,8 +12,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from attctl.config import ConfigError
-from attctl.mavlink_io import LinkError
+from attctl.config.schema import ConfigError
+from attctl.mavlink.udp import LinkError
 from sitl.config import load_sitl_config
 from sitl.server import SitlServer
 
@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.print_config:
         import yaml
 
-        from attctl.config import to_dict
+        from attctl.config.schema import to_dict
 
         print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
         return 0

@@ -1,5 +1,5 @@
 """A minimal lockstep client of the SITL (tests, benchmarks, scripts): no pymavlink import,
-everything through attctl.mavlink_io.
+everything through attctl.mavlink.codec.
 
 It speaks the sim link of sitl/server.py: HEARTBEAT to become the SITL's client,
 one state datagram (ATTITUDE + HIL_STATE_QUATERNION) per sim step in, one
@@ -13,7 +13,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from attctl.mavlink_io import MAV, FastDecoder, FastEncoder, MavCodec, UdpLink
+from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec
+from attctl.mavlink.udp import UdpLink
 
 _ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
 _LOCKSTEP = MAV.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP

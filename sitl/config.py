@@ -1,11 +1,11 @@
 """The SITL plant emulator's configuration: YAML → frozen dataclasses, strict.
 
-Built with attctl.config's generic `build` / `load_config` / `field_`, so the
+Built with attctl.config.sections's generic `build` / `load_config` / `field_`, so the
 same rules hold as for the daemon: unknown keys, wrong types, non-finite or
 out-of-range values raise `ConfigError` naming the dotted key. Every field's
 default is the embedded default; `configs/sitl.yaml` spells them out.
 
-The `airframe` section is the controller's `attctl.config.AirframeConfig`
+The `airframe` section is the controller's `attctl.config.sections.AirframeConfig`
 (same keys, same defaults), so by default the plant flies exactly the
 parameters the controller assumes; `faults.mismatch` scales them on purpose.
 
@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from attctl.config import AirframeConfig, ConfigError, field_, load_config
+from attctl.config.schema import ConfigError, field_, load_config
+from attctl.config.sections import AirframeConfig
 from sitl.plant import PAPER_X0
 
 __all__ = ["SitlConfig", "ConfigError", "load_sitl_config", "parse_speed"]

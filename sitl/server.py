@@ -52,7 +52,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from attctl.mavlink_io import MAV, Endpoint, FastDecoder, FastEncoder, MavCodec, UdpLink
+from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec
+from attctl.mavlink.udp import Endpoint, UdpLink
 from sitl.config import SitlConfig
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle

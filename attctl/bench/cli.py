@@ -4,7 +4,7 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
 - law_step_us      one control-law step per law, the scalar form (attctl.core.laws.ScalarBacksteppingLaw);
 - allocation_us    one eq. (4) allocation with desaturation (ScalarMixer);
 - tick_us          the tick's compute: reference filter + law + allocation + HIL_ACTUATOR_CONTROLS encoding
-                   (attctl.mavlink_io.MavCodec.encode), on the fast path;
+                   (attctl.mavlink.codec.MavCodec.encode), on the fast path;
 - baseline         the same three on the vectorised numpy core called once per tick (BacksteppingLaw.step,
                    Mixer.allocate, SetpointFilter.update: the straightforward numpy-per-call implementation,
                    what the daemon's tick calls unless it is wired to the fast path), their ratios

@@ -228,7 +228,7 @@ def realtime_figures(rate_hz: int, duration: float, daemon_set: tuple[str, ...] 
 def timing_figures(duration: float) -> dict[str, Any]:
     """1 kHz real time in each `controller.timing` mode; `spin` on a dedicated core: the daemon pinned to the
     last CPU, the SITL and the bench process kept on the others (as a companion computer would reserve one)."""
-    from attctl.loop import TIMING_MODES
+    from attctl.config.sections import TIMING_MODES
 
     out: dict[str, Any] = {}
     for mode in TIMING_MODES:

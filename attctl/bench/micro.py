@@ -33,7 +33,7 @@ def micro_figures(samples: int) -> dict[str, Any]:
     from attctl.core.laws import AttitudeState, BacksteppingLaw, LawParams, Reference, ScalarBacksteppingLaw
     from attctl.core.model import Airframe
     from attctl.core.reference import FilterParams, ScalarFilter, SetpointFilter
-    from attctl.mavlink_io import MavCodec
+    from attctl.mavlink.codec import MavCodec
 
     af, lp, fp = Airframe(), LawParams(), FilterParams()
     states = _states(256)
@@ -123,9 +123,10 @@ def micro_figures(samples: int) -> dict[str, Any]:
 def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] | None:
     """Daemon.tick as it stands (HOLD, armed, no telemetry, links to sockets held here), µs per tick, with
     `controller.kernel` = `kernel`."""
-    from attctl.config import AttctlConfig, load_config
-    from attctl.service import Daemon
-    from attctl.sim_link import VehicleState
+    from attctl.config.schema import load_config
+    from attctl.config.sections import AttctlConfig
+    from attctl.daemon.service import Daemon
+    from attctl.daemon.sim_link import VehicleState
 
     # the three links send to sockets held here for the measurement (nobody else can have those ports)
     with contextlib.ExitStack() as held, open(os.devnull, "w") as null, contextlib.redirect_stderr(null), \
@@ -183,7 +184,7 @@ def montecarlo_runs_per_s(runs: int, duration: float) -> tuple[float | None, str
     None with the reason when sitl.montecarlo is not there or has no `run_study`."""
     try:
         mc = importlib.import_module("sitl.montecarlo")
-        from attctl.config import build
+        from attctl.config.schema import build
         from sitl.montecarlo.config import MonteCarloConfig
     except ImportError as exc:
         return None, f"sitl.montecarlo not available ({exc})"
@@ -204,7 +205,7 @@ def montecarlo_paired_per_law_per_min(runs: int, duration: float, workers: int) 
     batch size, the local engine on `workers` processes): runs per law per minute of the study's 10 s
     horizon (cost is linear in the horizon), or None with the reason when sitl.montecarlo is not there."""
     try:
-        from attctl.config import build
+        from attctl.config.schema import build
         from sitl.montecarlo.config import MonteCarloConfig
         from sitl.montecarlo.study import run_study
     except ImportError as exc:

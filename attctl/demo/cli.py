@@ -13,7 +13,8 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.config.schema import ConfigError, load_config
+from attctl.config.sections import AttctlConfig
 from attctl.core.registry import LAW_NAMES
 from attctl.demo.orchestration import DemoError, Interrupted, SignalGate, fly
 from attctl.demo.report import metrics_document, plot_flights, summary_table
@@ -53,7 +54,7 @@ def _check_args(args: argparse.Namespace) -> AttctlConfig:
     if not (1 <= args.vehicles <= 16):
         raise ConfigError(f"--vehicles: {args.vehicles} out of range [1, 16]")
     if args.gcs:
-        from attctl.mavlink_io import parse_connection
+        from attctl.mavlink.udp import parse_connection
 
         try:
             ep = parse_connection(args.gcs)

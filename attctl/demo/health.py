@@ -9,7 +9,8 @@ import socket
 import time
 from pathlib import Path
 
-from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.config.schema import ConfigError, load_config
+from attctl.config.sections import AttctlConfig
 
 
 def _pid1_argv() -> list[str]:
@@ -40,7 +41,7 @@ def _signing_key(cfg: AttctlConfig | None) -> bytes | None:
     """The daemon's signing key (with signing on it answers signed senders only), None when off."""
     if cfg is None or not cfg.signing.key_file:
         return None
-    from attctl.mavlink_io import signing_key_from_file
+    from attctl.mavlink.signing import signing_key_from_file
 
     try:
         return signing_key_from_file(cfg.signing.key_file)
@@ -67,7 +68,7 @@ def healthcheck(port: int | None = None, timeout: float = 3.0, key: bytes | None
         cfg, port = found, found.links.gcs_local_port
         if port == 0:
             return 0  # an ephemeral port cannot be probed
-    from attctl.mavlink_io import MAV, MavCodec
+    from attctl.mavlink.codec import MAV, MavCodec
 
     codec = MavCodec(255, 190, key if key is not None else _signing_key(cfg), link_id=250)
     hb = codec.encode("heartbeat", MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, MAV.MAV_STATE_ACTIVE)

@@ -12,7 +12,7 @@ import numpy as np
 
 from attctl.core.metrics import CHANNELS
 
-#: Columns read back from the daemon's state record (attctl.service.STATE_HEADER).
+#: Columns read back from the daemon's state record (attctl.daemon.recorder.STATE_HEADER).
 COLUMNS = ("t", "armed", "roll", "pitch", "yaw", "ref_roll", "ref_pitch", "ref_yaw", "z1_roll", "z1_pitch",
            "z1_yaw", "u2_cmd", "u3_cmd", "u4_cmd", "u2", "u3", "u4", "w1", "w2", "w3", "w4", "saturated")
 

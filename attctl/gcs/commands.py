@@ -26,13 +26,13 @@ import math
 from collections.abc import Callable
 from typing import Protocol
 
-from attctl import mavlink_io as mio
-from attctl.commander import decode_mode_numbers, px4_mode_name
-from attctl.events import EventSink, Result, Severity
+from attctl.control.commander import decode_mode_numbers, px4_mode_name
+from attctl.control.events import EventSink, Result, Severity
 from attctl.gcs import services
 from attctl.gcs.links import Peer
 from attctl.gcs.params import ParamService
 from attctl.gcs.streams import STREAM_BY_ID, STREAM_SPEC, StreamScheduler
+from attctl.mavlink import codec as mio
 
 MAV = mio.MAV
 FORCE_ARM_MAGIC = 21196
@@ -40,7 +40,7 @@ MESSAGE_INTERVAL_ID = MAV.MAVLINK_MSG_ID_MESSAGE_INTERVAL
 
 
 class VehiclePort(Protocol):
-    """What the GCS side may ask of the vehicle (attctl.flight.Flight; the commander decides)."""
+    """What the GCS side may ask of the vehicle (attctl.daemon.tick.Flight; the commander decides)."""
 
     def arm(self, now: float, arm: bool, forced: bool = False) -> Result: ...
 

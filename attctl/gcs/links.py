@@ -16,8 +16,9 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from attctl import mavlink_io as mio
-from attctl.signing import SigningState
+from attctl.mavlink import codec as mio
+from attctl.mavlink.signing import SigningState
+from attctl.mavlink.udp import UdpLink, same_addr
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,10 @@ class GcsLink:
         self.name = spec.name
         self.codec = codec
         self.tap = tap
-        self.udp: mio.UdpLink | None = None
+        self.udp: UdpLink | None = None
 
     def open(self) -> None:
-        self.udp = mio.UdpLink(self.spec.endpoint, local_port=self.spec.local_port, name=self.spec.label,
+        self.udp = UdpLink(self.spec.endpoint, local_port=self.spec.local_port, name=self.spec.label,
                                auto_peers=False)
 
     @property
@@ -60,7 +61,7 @@ class GcsLink:
     def is_target(self, now: float, addr: tuple) -> bool:
         """True when a broadcast on this link already reaches `addr`."""
         assert self.udp is not None
-        return any(mio.same_addr(addr, a) for a in self.udp.targets(now))
+        return any(same_addr(addr, a) for a in self.udp.targets(now))
 
     def close(self) -> None:
         if self.udp is not None:

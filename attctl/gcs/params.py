@@ -1,7 +1,7 @@
 """The MAVLink parameter protocol (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET → PARAM_VALUE).
 
 PX4's `mavlink_parameters.cpp` counterpart. `ParamService` holds the live settings
-(`attctl.params.LiveSettings`, replaced — never mutated — on every accepted write, its
+(`attctl.params.table.LiveSettings`, replaced — never mutated — on every accepted write, its
 `version` bumped so the controller picks the change up on the next tick). Every value
 is MAV_PARAM_TYPE_REAL32. A refused write is answered with the unchanged value and a
 STATUSTEXT saying why (rate-limited per parameter so that a flood says it once per 0.2 s).
@@ -9,7 +9,7 @@ Every PARAM_VALUE (list, read, set — accepted or not) is broadcast, as the par
 says, so that every ground station's copy stays current: to every peer of both GCS links
 and the requester. With signing on, only signed requests are answered at all.
 
-Storage (attctl.param_store): every accepted write is persisted — the values that differ
+Storage (attctl.params.store): every accepted write is persisted — the values that differ
 from the defaults (the configuration's) — and MAV_CMD_PREFLIGHT_STORAGE reloads (param1 = 0),
 saves (1) or resets to the defaults (2, and 4 "reset all"), as PX4's commander does; every
 parameter whose value changed is announced with PARAM_VALUE to all ground stations.
@@ -21,12 +21,12 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
-from attctl import mavlink_io as mio
-from attctl.config import STREAMS
-from attctl.events import EventSink, Result, Severity
+from attctl.config.sections import STREAMS
+from attctl.control.events import EventSink, Result, Severity
 from attctl.gcs.links import GcsLinks, Peer
-from attctl.param_store import ParamStore, ParamStoreError
-from attctl.params import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
+from attctl.mavlink import codec as mio
+from attctl.params.store import ParamStore, ParamStoreError
+from attctl.params.table import PARAM_INDEX, PARAMS, LiveSettings, ParamError, all_params, get_param, set_param
 
 MAV = mio.MAV
 STREAM_PARAM = {sp.name: sp.param for sp in STREAMS}

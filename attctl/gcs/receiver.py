@@ -16,13 +16,13 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
-from attctl import mavlink_io as mio
-from attctl.commander import decode_custom_mode
-from attctl.events import EventSink, Severity
+from attctl.control.commander import decode_custom_mode
+from attctl.control.events import EventSink, Severity
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
 from attctl.gcs.params import ParamService
+from attctl.mavlink import codec as mio
 
 #: Messages that change what the vehicle does: a refusal of one of these unsigned is said in a STATUSTEXT.
 PROTECTED = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_INT", "PARAM_SET", "SET_MODE"})

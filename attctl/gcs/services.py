@@ -16,8 +16,8 @@ mission manager counterparts, reduced to what attctl offers).
 
 from __future__ import annotations
 
-from attctl import mavlink_io as mio
 from attctl.gcs.links import Peer
+from attctl.mavlink import codec as mio
 
 MAV = mio.MAV
 

@@ -1,6 +1,6 @@
 """GCS telemetry streams: one builder per stream (PX4's streams/*.hpp), and their scheduler.
 
-The list of streams is `attctl.config.STREAMS` (name, message, default and highest rate,
+The list of streams is `attctl.config.sections.STREAMS` (name, message, default and highest rate,
 ATC_SR_* parameter); this module gives each its builder — a function of a `Snapshot`
 (what the vehicle is doing now, assembled by the service only when a stream is due)
 returning the message(s) to send as (message name, encode arguments). `StreamScheduler`
@@ -13,11 +13,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from attctl import mavlink_io as mio
-from attctl.config import STREAMS
+from attctl.config.sections import STREAMS
 from attctl.core.angles import euler_to_quat_scalar
 from attctl.core.laws import Reference
 from attctl.core.lyapunov import LyapunovSample
+from attctl.mavlink import codec as mio
 
 MAV = mio.MAV
 Vec3 = tuple[float, float, float]
@@ -134,7 +134,7 @@ BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "debug_vect": _debug_vect,
     "lyapunov": _lyapunov,
 }
-assert set(BUILDERS) == {sp.name for sp in STREAMS}, "every stream of attctl.config.STREAMS needs a builder"
+assert set(BUILDERS) == {sp.name for sp in STREAMS}, "every stream of attctl.config.sections.STREAMS needs a builder"
 
 #: MAVLink message id → stream name (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE).
 STREAM_BY_ID = {getattr(MAV, f"MAVLINK_MSG_ID_{sp.message}"): sp.name for sp in STREAMS}

@@ -29,7 +29,6 @@ Use: `tel = Telemetry(TelemetrySettings(...), log).open()`; the constructor does
 every publish_* never raise, `close()` is always safe.
 """
 
-from attctl.telemetry.cli import RateTable, format_sample, main
 from attctl.telemetry.encoding import encode_json, to_jsonable
 from attctl.telemetry.publisher import (
     CLOSE_TIMEOUT_S,
@@ -39,6 +38,7 @@ from attctl.telemetry.publisher import (
     TelemetrySettings,
 )
 from attctl.telemetry.session import DEFAULT_ENDPOINT, EPHEMERAL_LOOPBACK, JSON_ENCODING, MODES, zenoh_config_json
+from attctl.telemetry.tool.cli import RateTable, format_sample, main
 
 __all__ = [
     "CLOSE_TIMEOUT_S",

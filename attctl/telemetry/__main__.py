@@ -2,6 +2,6 @@
 
 import sys
 
-from attctl.telemetry.cli import main
+from attctl.telemetry.tool.cli import main
 
 sys.exit(main())

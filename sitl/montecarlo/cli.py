@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from attctl.config import ConfigError, build, merge, parse_set, read_yaml
+from attctl.config.schema import ConfigError, build, merge, parse_set, read_yaml
 from attctl.core.registry import LAW_NAMES
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
 from sitl.montecarlo.dask_engine import DaskEngineError, dask_available

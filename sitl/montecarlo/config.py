@@ -1,6 +1,6 @@
 """Configuration of the Monte Carlo study (`attctl montecarlo`, configs/montecarlo.yaml).
 
-Strict YAML → frozen dataclasses through attctl.config's generic `build` /
+Strict YAML → frozen dataclasses through attctl.config.sections's generic `build` /
 `load_config` / `field_`: unknown keys, wrong types, non-finite numbers and
 out-of-range values raise `ConfigError` naming the dotted key.
 
@@ -22,13 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from attctl.config import AirframeConfig, field_, packaged_config
+from attctl.config.schema import field_, packaged_config
+from attctl.config.sections import AirframeConfig
 from attctl.core.laws import PAPER_LAWS, LawParams, parse_exponent
 from attctl.core.model import GRAVITY
 from attctl.core.registry import LAW_NAMES
 
 #: The embedded defaults spelled out as YAML (`attctl montecarlo -c`; tests keep it equal to
-#: MonteCarloConfig()): configs/montecarlo.yaml, shipped as package data (attctl.config.packaged_config).
+#: MonteCarloConfig()): configs/montecarlo.yaml, shipped as package data (attctl.config.sections.packaged_config).
 DEFAULT_CONFIG = packaged_config("montecarlo.yaml")
 DIST_KINDS = ("const", "uniform", "normal", "choice")
 
@@ -47,7 +48,7 @@ class Dist:
     weights: list[float] = field_([], doc="choice: probabilities (normalised); empty = equal")
 
     def validate(self) -> None:
-        """Parameter consistency per kind (attctl.config.build calls this)."""
+        """Parameter consistency per kind (attctl.config.sections.build calls this)."""
         if self.kind == "uniform" and not self.low <= self.high:
             raise ValueError(f"uniform needs low <= high, got low={self.low}, high={self.high}")
         if self.kind == "normal":
@@ -104,7 +105,7 @@ class Dist:
 def _dist_class(name: str, **defaults) -> type[Dist]:
     """A `Dist` subclass whose field defaults are a parameter's default distribution.
 
-    (attctl.config.build fills a missing nested section from its class defaults, so each
+    (attctl.config.sections.build fills a missing nested section from its class defaults, so each
     parameter gets its own class; keys left out of a file or --set keep these defaults.)
     """
     base = {f.name: f for f in dataclasses.fields(Dist)}
@@ -241,7 +242,7 @@ class MonteCarloConfig:
     spec: SpecConfig = field_(SpecConfig())
 
     def validate(self) -> None:
-        """Cross-field checks (attctl.config.build calls this); ValueError names the key."""
+        """Cross-field checks (attctl.config.sections.build calls this); ValueError names the key."""
         if not self.laws:
             raise ValueError("laws: choose at least one of " + ", ".join(LAW_NAMES))
         if len(set(self.laws)) != len(self.laws):

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from attctl.config import to_dict
+from attctl.config.schema import to_dict
 from attctl.core.metrics import CHANNELS, METRIC_NAMES
 from attctl.core.registry import LAW_LABELS
 from sitl.montecarlo.config import DRAW_SPECS, MonteCarloConfig

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from testkit import PY, Harness
 
-from attctl.params import PARAMS
+from attctl.params.table import PARAMS
 
 pexpect = pytest.importorskip("pexpect")
 MAVPROXY = Path(PY).parent / "mavproxy.py"

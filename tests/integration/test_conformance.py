@@ -22,7 +22,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common  # noqa: E402
 
-from attctl import mavlink_io as mio  # noqa: E402
+from attctl.mavlink import codec as mio  # noqa: E402
 
 # the test clients' dialect (mavutil's) learns PROTOCOL_VERSION as attctl's does (pymavlink's lacks it)
 mavutil.mavlink.mavlink_map.setdefault(300, mio.ProtocolVersionMessage)

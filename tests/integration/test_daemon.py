@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from testkit import PY, ROOT, Harness, final_stats, latest, main_mode, read_state, recv, wait_sim_time
 
-from attctl.config import AttctlConfig
+from attctl.config.sections import AttctlConfig
 from attctl.core.metrics import metrics_from_arrays
 from sitl.experiments import simulate_paper
 
@@ -447,8 +447,8 @@ def test_open_freezes_the_start_up_heap_and_shutdown_thaws_it(tmp_path: Path) ->
     import gc
 
     from attctl import procs
-    from attctl.config import load_config
-    from attctl.service import Daemon
+    from attctl.config.schema import load_config
+    from attctl.daemon.service import Daemon
 
     with procs.udp_socket() as sim, procs.udp_socket() as gcs, procs.udp_socket() as off:
         links = [f"links.{n}=udpout:127.0.0.1:{procs.port_of(s)}" for n, s in

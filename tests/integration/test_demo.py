@@ -22,7 +22,8 @@ from pathlib import Path
 import pytest
 
 from attctl import procs
-from attctl.config import AttctlConfig, ConfigError, load_config
+from attctl.config.schema import ConfigError, load_config
+from attctl.config.sections import AttctlConfig
 from attctl.core.metrics import CHANNELS, METRIC_NAMES
 from attctl.demo import healthcheck
 
@@ -452,7 +453,7 @@ def test_healthcheck_signs_its_probe_when_the_daemon_signs(tmp_path: Path) -> No
     """With signing on the daemon answers signed senders only: the probe signs with the daemon's key."""
     key_file = tmp_path / "key"
     key_file.write_text("a health check passphrase")
-    from attctl.mavlink_io import signing_key_from_file
+    from attctl.mavlink.signing import signing_key_from_file
 
     with procs.ChildGroup(tmp_path) as group:
         sinks = [f"udpout:127.0.0.1:{procs.port_of(group.udp_socket())}" for _ in range(3)]

@@ -24,7 +24,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from attctl.config import build  # noqa: E402
+from attctl.config.schema import build  # noqa: E402
 from sitl import montecarlo as mc  # noqa: E402
 from sitl.montecarlo import dask_engine  # noqa: E402
 from sitl.montecarlo.config import MonteCarloConfig  # noqa: E402

@@ -41,7 +41,7 @@ from testkit import (
 )
 
 from attctl import procs
-from attctl.params import PARAMS
+from attctl.params.table import PARAMS
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2

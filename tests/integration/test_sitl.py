@@ -1,6 +1,6 @@
 """The SITL server as a real subprocess (`python -m sitl --set ...`) over real UDP on 127.0.0.1.
 
-The client is sitl.client.SimClient (attctl.mavlink_io only, no pymavlink import here).
+The client is sitl.client.SimClient (attctl.mavlink.codec only, no pymavlink import here).
 The SITL binds an OS-chosen port and reports it on its ready line (attctl.procs); every wait has a
 timeout; processes are killed in finally.
 """
@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 from attctl import procs
-from attctl.config import build, read_yaml, to_dict
+from attctl.config.schema import build, read_yaml, to_dict
 from attctl.core.allocation import Mixer
 from attctl.core.angles import wrap_angle
-from attctl.mavlink_io import MAV, MavCodec
+from attctl.mavlink.codec import MAV, MavCodec
 from sitl.client import SimClient, SimState
 from sitl.config import ConfigError, SitlConfig, load_sitl_config
 from sitl.plant import PAPER_X0, PaperPlantParams, paper_step

@@ -29,7 +29,8 @@ pytestmark = pytest.mark.slow
 CHECK = """
 import json, pathlib, sys
 import attctl, sitl
-from attctl.config import AttctlConfig, load_config, packaged_config, packaged_configs
+from attctl.config.schema import load_config, packaged_config, packaged_configs
+from attctl.config.sections import AttctlConfig
 from sitl.config import SitlConfig
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
 assert load_config(AttctlConfig, packaged_config("default.yaml")) == AttctlConfig()

@@ -14,7 +14,8 @@ from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
 import attctl
-from attctl.config import AttctlConfig, load_config, packaged_config, packaged_configs, read_yaml
+from attctl.config.schema import load_config, packaged_config, packaged_configs, read_yaml
+from attctl.config.sections import AttctlConfig
 from sitl.config import SitlConfig
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
 

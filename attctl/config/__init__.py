@@ -1,0 +1,3 @@
+"""Configuration: strict YAML → frozen dataclasses (schema) and the daemon's sections with their embedded
+defaults.
+"""

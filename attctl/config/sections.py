@@ -1,0 +1,240 @@
+"""The daemon's configuration: its sections as frozen dataclasses, with their embedded defaults.
+
+Every field's default is the embedded default (what runs when no file is
+given); `configs/default.yaml` spells the same values out (a test keeps them
+equal). Loading is strict (attctl.config.schema: unknown keys, wrong types, non-finite
+numbers, out-of-range values and bad exponents raise `ConfigError` naming the
+dotted key; `--set dotted.key=value` overrides are parsed as YAML scalars).
+The machinery lives in attctl.config.schema; `sitl/config.py` reuses it for the plant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass
+
+from attctl.config.schema import (
+    field_,
+)
+from attctl.core.compiled.tick_kernel import KERNELS
+from attctl.core.laws import LawParams, parse_exponent
+from attctl.core.model import Airframe
+from attctl.core.reference import FilterParams
+from attctl.core.registry import LAW_NAMES
+
+#: Real-time waiting policies (controller.timing, attctl.daemon.loop.Waiter): sleep — block until the deadline;
+#: hybrid — block, then busy-wait the last controller.spin_us before it; spin — busy-wait the whole period (a
+#: dedicated core).
+TIMING_MODES = ("sleep", "hybrid", "spin")
+
+
+def _check_exponent(v: str) -> None:
+    parse_exponent(v)
+
+
+# ---------------------------------------------------------------------------
+# The controller's configuration
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AirframeConfig:
+    """Airframe. Inertia, k4..k6, Jr, Ω_r: section IV / NOTES.md. Mass, arm, c, b:
+    the EPFL OS4 quadrotor (Bouabdallah, "Design and control of quadrotors with
+    application to autonomous flying", EPFL thesis 3727, 2007: m ≈ 0.52 kg,
+    l ≈ 0.232 m, thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s², so
+    b = 7.5e-7 / 3.13e-5 m). Ω_max = 400 rad/s is our choice (≈ 2× hover speed, thrust/weight ≈ 3.9)."""
+
+    inertia: tuple[float, float, float] = field_((3.83e-3, 3.67e-3, 7.32e-3), lo=1e-6, hi=10.0,
+                                                 lo_open=True, doc="Jxx, Jyy, Jzz kg·m²")
+    drag: tuple[float, float, float] = field_((5.567e-4, 5.567e-4, 6.354e-4), lo=0.0, hi=1.0,
+                                              doc="k4, k5, k6 N·m·s²")
+    rotor_inertia: float = field_(6.0e-5, lo=0.0, hi=1.0, doc="Jr kg·m²")
+    residual_rotor_speed: float = field_(10.0, lo=-1e4, hi=1e4, doc="Ω_r rad/s (constant)")
+    mass: float = field_(0.52, lo=0.01, hi=100.0, doc="kg")
+    arm_length: float = field_(0.232, lo=0.01, hi=5.0, doc="m, eq. (4) l")
+    thrust_coeff: float = field_(3.13e-5, lo=1e-9, hi=1.0, doc="c of eq. (4), N·s²")
+    yaw_ratio: float = field_(7.5e-7 / 3.13e-5, lo=1e-6, hi=1.0, doc="b of eq. (4), m")
+    rotor_speed_min: float = field_(0.0, lo=0.0, hi=1e5, doc="rad/s")
+    rotor_speed_max: float = field_(400.0, lo=1.0, hi=1e5, doc="rad/s")
+
+    def validate(self) -> None:
+        if self.rotor_speed_min >= self.rotor_speed_max:
+            raise ValueError("rotor_speed_min must be below rotor_speed_max")
+
+    def model(self) -> Airframe:
+        """The pure-core Airframe."""
+        return Airframe(**dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: str = field_("nftbsc", choices=LAW_NAMES, doc="cbsc | sftbsc | nftbsc (the paper's) | snftbsc (attctl's own)")
+    k1: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="gain k1, 1/s")
+    k2: float = field_(2.0, lo=0.0, hi=1000.0, lo_open=True, doc="gain k2, 1/s")
+    exponent: str = field_("1/7", check=_check_exponent, doc="a = 2s-1, ratio of odd integers in (0,1)")
+    smoothing_width: float = field_(0.1, lo=0.0, hi=10.0, lo_open=True, doc="l of eq. (11), rad")
+    smooth_eps: float = field_(0.1, lo=1e-3, hi=10.0, doc="SNFTBSC: ε of the regularised powers, rad / rad/s")
+    observer_bandwidth: float = field_(12.0, lo=0.0, hi=200.0,
+                                       doc="SNFTBSC: ω_o of the disturbance observer, rad/s (0 = off)")
+    signed_drag: bool | None = field_(None, doc="drag model in f_ξ: k·ω|ω| (true) or k·ω² as printed (false); "
+                                                "null: printed with paper kinematics, signed with euler")
+    kinematics: str = field_("paper", choices=("paper", "euler"),
+                             doc="paper: body rates taken as Euler rates (p = φ̇, as the paper does) | "
+                                 "euler: η̇ = W(η) ω and the torque mapped through the rigid-body kinematics")
+    rate_hz: float = field_(1000.0, lo=250.0, hi=2000.0, doc="control rate, Hz")
+    lockstep: bool = field_(True, doc="tick on the SITL's state messages (sim time)")
+    realtime_priority: int = field_(0, lo=0, hi=99, doc="SCHED_FIFO priority, 0 = off")
+    timing: str = field_("hybrid", choices=TIMING_MODES,
+                         doc="real time: sleep (block until the deadline) | hybrid (block, then busy-wait the last "
+                             "spin_us) | spin (busy-wait the whole period: a dedicated core, with cpu_affinity)")
+    spin_us: float = field_(300.0, lo=0.0, hi=2000.0,
+                            doc="real time, hybrid: busy-wait this long before each deadline instead of sleeping "
+                                "(lower lateness for more CPU)")
+    lockstep_spin_us: float = field_(500.0, lo=0.0, hi=20000.0,
+                                     doc="lockstep: busy-poll the sim link this long for the vehicle's answer before "
+                                         "blocking (its wake-up costs ~80 us); only while answers come that fast")
+    cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
+    kernel: str = field_("python", choices=KERNELS,
+                         doc="the tick's arithmetic: python (the reference) | numba (compiled, the same bits, ~4x "
+                             "less time per tick; pip install 'attctl[fast]'; the paper laws with paper kinematics, "
+                             "other laws stay python)")
+
+    def law_params(self) -> LawParams:
+        return LawParams(self.k1, self.k2, parse_exponent(self.exponent), self.smoothing_width, self.smooth_eps,
+                         self.observer_bandwidth)
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    bandwidth: float = field_(8.0, lo=0.1, hi=100.0, doc="setpoint filter ω_n, rad/s")
+    rate_limit: float = field_(6.0, lo=0.01, hi=50.0, doc="|ξ̇_d| limit, rad/s")
+    accel_limit: float = field_(60.0, lo=0.1, hi=1000.0, doc="|ξ̈_d| limit, rad/s²")
+    max_tilt: float = field_(1.0, lo=0.0, hi=math.pi, lo_open=True, doc="|roll|,|pitch| setpoint limit, rad")
+
+    def filter_params(self) -> FilterParams:
+        return FilterParams(self.bandwidth, self.rate_limit, self.accel_limit)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    auto_arm: bool = field_(False, doc="arm at start-up (demos)")
+    setpoint_timeout: float = field_(0.5, lo=0.01, hi=60.0, doc="OFFBOARD setpoint loss → HOLD, s")
+    state_timeout: float = field_(0.2, lo=0.005, hi=10.0, doc="vehicle state loss → failsafe, s (real time)")
+    lockstep_state_timeout: float = field_(1.0, lo=0.05, hi=60.0,
+                                           doc="lockstep: no state for this long (wall s) → failsafe; the "
+                                               "simulated vehicle is frozen meanwhile, so this only detects a "
+                                               "dead or stalled simulator")
+    quat_tolerance: float = field_(0.05, lo=1e-6, hi=0.5, doc="| |q| - 1 | accepted")
+    max_rate: float = field_(50.0, lo=1.0, hi=1000.0, doc="|body rate| accepted from the vehicle, rad/s")
+    idle_rotor_speed: float = field_(0.0, lo=0.0, hi=1e5, doc="rotor speed in state-loss failsafe, rad/s")
+    offboard_auto_resume: bool = field_(False, doc="after an OFFBOARD setpoint loss, resume OFFBOARD by itself "
+                                                   "when setpoints return (false: as PX4, the mode becomes "
+                                                   "HOLD and OFFBOARD must be requested again)")
+
+
+@dataclass(frozen=True)
+class LinksConfig:
+    sysid: int = field_(1, lo=1, hi=255, doc="MAVLink system id")
+    compid: int = field_(1, lo=1, hi=255, doc="MAVLink component id")
+    sim: str = field_("udpout:127.0.0.1:4560", doc="sim link (pymavlink connection string)")
+    gcs: str = field_("udpout:127.0.0.1:14550", doc="ground-station link")
+    gcs_local_port: int = field_(18570, lo=0, hi=65535, doc="our UDP port for the GCS link, 0 = any")
+    offboard: str = field_("udpout:127.0.0.1:14540", doc="offboard-app link")
+    offboard_local_port: int = field_(14580, lo=0, hi=65535, doc="our UDP port for the offboard link")
+
+
+class StreamSpec(typing.NamedTuple):
+    """One GCS telemetry stream: config key, MAVLink message, default and highest rate (Hz), the
+    parameter that sets its rate, its lowest rate (0 = may be switched off). The one list of streams:
+    `StreamsConfig`, the ATC_SR_* parameters (attctl.params.table) and the stream builders (attctl.gcs.streams)
+    all derive from it."""
+
+    name: str
+    message: str
+    default_hz: float
+    max_hz: float
+    param: str
+    min_hz: float = 0.0
+
+
+STREAMS: tuple[StreamSpec, ...] = (
+    # HEARTBEAT is the link's liveness: never off (ground stations call a vehicle lost after a few
+    # seconds without one), at most 10 Hz; MAV_CMD_SET_MESSAGE_INTERVAL cannot change it (as PX4).
+    StreamSpec("heartbeat", "HEARTBEAT", 1.0, 10.0, "ATC_SR_HBEAT", 1.0),
+    StreamSpec("sys_status", "SYS_STATUS", 1.0, 50.0, "ATC_SR_SYS"),
+    StreamSpec("attitude", "ATTITUDE", 50.0, 1000.0, "ATC_SR_ATT"),
+    StreamSpec("attitude_target", "ATTITUDE_TARGET", 50.0, 1000.0, "ATC_SR_ATT_TGT"),
+    StreamSpec("servo_output_raw", "SERVO_OUTPUT_RAW", 10.0, 1000.0, "ATC_SR_SERVO"),
+    StreamSpec("actuator_output_status", "ACTUATOR_OUTPUT_STATUS", 10.0, 1000.0, "ATC_SR_ACT"),
+    StreamSpec("debug_vect", "DEBUG_VECT", 50.0, 1000.0, "ATC_SR_DEBUG"),
+    StreamSpec("lyapunov", "NAMED_VALUE_FLOAT", 5.0, 50.0, "ATC_SR_LYAP"),
+    StreamSpec("attitude_quaternion", "ATTITUDE_QUATERNION", 50.0, 1000.0, "ATC_SR_ATT_Q"),
+)
+
+#: GCS stream rates in Hz (0 = off), one field per STREAMS entry; MAV_CMD_SET_MESSAGE_INTERVAL and the
+#: ATC_SR_* parameters change them live.
+StreamsConfig = dataclasses.make_dataclass(
+    "StreamsConfig", [(sp.name, float, field_(sp.default_hz, lo=sp.min_hz, hi=sp.max_hz,
+                                              doc=f"{sp.message} rate, Hz"))
+                      for sp in STREAMS], frozen=True, namespace={"__doc__": "GCS stream rates in Hz (0 = off)."})
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    autopilot: str = field_("px4", choices=("px4", "generic"),
+                            doc="HEARTBEAT autopilot: px4 (MAV_AUTOPILOT_PX4: QGroundControl, mavros and MAVProxy "
+                                "name and switch the PX4-numbered modes) | generic (MAV_AUTOPILOT_GENERIC)")
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    key_file: str | None = field_(None, doc="file holding the 32-byte key (raw, hex or passphrase)")
+    link_id: int = field_(1, lo=0, hi=255, doc="signing link id of the GCS link; the offboard link uses the next one")
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    enabled: bool = field_(True)
+    mode: str = field_("peer", choices=("peer", "client"))
+    listen: list[str] = field_(["tcp/127.0.0.1:7447"], doc="endpoints to listen on (peer)")
+    connect: list[str] = field_([], doc="endpoints to connect to")
+    multicast_scouting: bool = field_(False)
+    gossip: bool = field_(True)
+    key_prefix: str = field_("attctl/{sysid}", doc="key prefix; {sysid} is substituted")
+    state_hz: float = field_(100.0, lo=0.0, hi=2000.0, doc="state publication rate, 0 = every tick")
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    tlog: str | None = field_(None, doc="record all MAVLink traffic to this .tlog")
+    state_file: str | None = field_(None, doc="per-tick state record (.csv)")
+
+
+@dataclass(frozen=True)
+class ParamsConfig:
+    """Parameter storage: PARAM_SET values persist in a per-vehicle file (attctl.params.store)."""
+
+    store: bool = field_(True, doc="keep parameters changed over MAVLink across restarts")
+    file: str | None = field_(None, doc="the parameter file; null: $XDG_STATE_HOME/attctl/params-<sysid>.yaml "
+                                        "(~/.local/state/attctl/...)")
+
+
+@dataclass(frozen=True)
+class AttctlConfig:
+    """The daemon's whole configuration (configs/default.yaml)."""
+
+    airframe: AirframeConfig = field_(AirframeConfig())
+    controller: ControllerConfig = field_(ControllerConfig())
+    reference: ReferenceConfig = field_(ReferenceConfig())
+    mode: str = field_("HOLD", choices=("HOLD", "TRAJECTORY", "OFFBOARD"), doc="mode at start")
+    safety: SafetyConfig = field_(SafetyConfig())
+    links: LinksConfig = field_(LinksConfig())
+    streams: StreamsConfig = field_(StreamsConfig())
+    mavlink: MavlinkConfig = field_(MavlinkConfig())
+    signing: SigningConfig = field_(SigningConfig())
+    telemetry: TelemetryConfig = field_(TelemetryConfig())
+    record: RecordConfig = field_(RecordConfig())
+    params: ParamsConfig = field_(ParamsConfig())

@@ -1,0 +1,392 @@
+"""`attctl run`: the controller daemon — wiring only (the command line is in attctl.cli).
+
+The parts, each unit-tested alone: `sim_link` (vehicle state in, actuator controls out),
+`flight` (the tick: commander's decisions carried out, `controller` run on attctl.core),
+`commander` (arming, modes, failsafes), `gcs` (the MAVLink ground-station side:
+receiver, commands, parameters, streams), `reporting` (heartbeats, streams, telemetry
+documents, the record), `telemetry` (Zenoh), `recorder` and the tlog.
+
+`Daemon.__init__` only builds them (no I/O); `open()` binds the sockets and opens the
+files; `run()` is `try: loop finally: shutdown()`, and `shutdown()` always commands the
+rotors to zero first. An unexpected exception in a tick or a handler → rotors to zero,
+a CRITICAL STATUSTEXT, the traceback in the log, exit 1.
+
+One tick (lockstep): `SimLink.poll` decodes an ATTITUDE into a `VehicleState` →
+`Flight.on_state` → the commander's checks → `AttitudeController.update` (reference,
+law, eq. (4) allocation) → `SimLink.send_controls` (HIL_ACTUATOR_CONTROLS) →
+`Reporter.record` (state record, telemetry sample).
+
+Clocks: the monotonic clock is read once per loop iteration (`now`) and passed down. In
+lockstep the tick runs once per vehicle-state message and the control clock is the sim
+time it carries (setpoint timeouts included); vehicle-state liveness and the GCS
+streams use the monotonic clock (sim time stops when the vehicle does). In real time
+the loop runs on absolute monotonic deadlines and uses the newest state, checking its age.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import os
+import time
+import traceback
+from collections.abc import Callable
+
+from attctl.config.schema import ConfigError
+from attctl.config.sections import AttctlConfig
+from attctl.control.commander import Commander
+from attctl.control.controller import AttitudeController
+from attctl.control.events import EventSink, InjectedFault, Severity
+from attctl.core.compiled.tick_kernel import load_kernel
+from attctl.daemon.logs import level_of, log
+from attctl.daemon.loop import FixedRateClock, LoopStats, Waiter, apply_realtime
+from attctl.daemon.recorder import StateRecorder
+from attctl.daemon.reporting import Reporter
+from attctl.daemon.sdnotify import Notifier
+from attctl.daemon.sim_link import SimLink
+from attctl.daemon.tick import Flight
+from attctl.gcs import services
+from attctl.gcs.commands import CommandHandler
+from attctl.gcs.links import GcsLinks, LinkSpec, Peer
+from attctl.gcs.params import ParamService
+from attctl.gcs.receiver import GcsReceiver
+from attctl.gcs.streams import StreamScheduler
+from attctl.mavlink import codec as mio
+from attctl.mavlink.signing import signing_key_from_file
+from attctl.mavlink.udp import parse_connection
+from attctl.params.store import ParamStore, ParamStoreError, default_path
+from attctl.params.table import LiveSettings
+
+SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info",
+                  7: "debug"}
+#: Test-only fault injection (the safe-stop tests), comma-separated: "tick:N" raises in the N-th tick,
+#: "handler:MSGTYPE" in the handler of that GCS message type; "startup-delay:S" / "shutdown-delay:S" make
+#: open() (after binding) / shutdown() (after the rotors are zeroed) take S seconds longer.
+FAULT_ENV = "ATTCTL_TEST_FAULT"
+
+
+def _signed_drag(cfg: AttctlConfig) -> bool:
+    c = cfg.controller
+    euler = c.kinematics == "euler"
+    signed = euler if c.signed_drag is None else c.signed_drag
+    if signed and not euler:
+        raise ConfigError("controller.signed_drag: true needs controller.kinematics: euler (the paper laws "
+                          "use the printed k·ω² drag)")
+    return signed
+
+
+def _signing_key(cfg: AttctlConfig) -> bytes | None:
+    if not cfg.signing.key_file:
+        return None
+    try:
+        return signing_key_from_file(cfg.signing.key_file)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"signing.key_file: {exc}") from exc
+
+
+class Daemon:
+    """The controller service (module docstring). `run()` loops until stopped or `max_wall` seconds."""
+
+    def __init__(self, cfg: AttctlConfig, tlog: str | None = None, max_wall: float | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self.max_wall = max_wall
+        self.clock = clock
+        links, safety = cfg.links, cfg.safety
+        self.sysid = links.sysid
+        for name, ep in (("sim", links.sim), ("gcs", links.gcs), ("offboard", links.offboard)):
+            try:
+                parse_connection(ep)
+            except ValueError as exc:
+                raise ConfigError(f"links.{name}: {exc}") from exc
+        self.key = _signing_key(cfg)
+        self.tlog_path = tlog or cfg.record.tlog
+        self.events = EventSink(self._publish_event)
+        live = LiveSettings.from_config(cfg)
+        controller = AttitudeController(cfg.airframe.model(), live, cfg.controller.kinematics, _signed_drag(cfg),
+                                        safety.idle_rotor_speed)
+        self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
+                           safety.max_rate, self.events, self._tap if self.tlog_path else None)
+        self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
+                             LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
+                            links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
+        store = ParamStore(cfg.params.file or default_path(links.sysid), links.sysid) if cfg.params.store else None
+        self.params = ParamService(live, self.gcs, self.events, log, lambda: self.flight.control_time(), store)
+        self.stats = LoopStats()
+        commander = Commander(cfg.mode, safety.auto_arm, safety.offboard_auto_resume)
+        self.flight = Flight(commander, controller, self.params, self.sim, self.events,
+                             self.stats, lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
+                             lockstep_state_timeout=safety.lockstep_state_timeout,
+                             quat_tolerance=safety.quat_tolerance, max_rate=safety.max_rate, log=log)
+        scheduler = StreamScheduler(clock())
+        commands = CommandHandler(self.flight, lambda now, name, peer: self.reporter.send_stream(now, name, peer),
+                                  self.params, scheduler, lambda n: float(getattr(cfg.streams, n)), self.events,
+                                  links.sysid)
+        self.receiver = GcsReceiver(self.gcs, links.sysid, links.compid, commands, self.params, self.events,
+                                    self.flight.on_setpoint,
+                                    lambda now, mode: self.flight.set_mode(now, mode, "SET_MODE"),
+                                    lambda now: int((now - self.reporter.start) * 1e9), self._tap, log, clock)
+        self.reporter = Reporter(cfg, self.flight, self.params, self.gcs, self.sim, scheduler, self.stats,
+                                 (self.sim.counters, self.receiver.counters, self.params.counters,
+                                  self.flight.counters, controller.counters), clock())
+        self.flight.on_status = self.reporter.status_changed
+        self.flight.on_sample = self.reporter.record
+        self.recorder = StateRecorder(cfg.record.state_file) if cfg.record.state_file else None
+        self.tlog: mio.TlogWriter | None = None
+        self.telemetry = None
+        self.notifier = Notifier()
+        self._spin_hit = True  # the last lockstep answer arrived while spinning
+        self._lockstep_window = cfg.controller.lockstep_spin_us * 1e-6  # s
+        self.running = True
+        self.opened = False
+        self.statustext_id = 0
+        self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
+
+    # ------------------------------------------------------------------ start-up and shutdown
+    def load_kernel(self) -> None:
+        """Load the compiled tick `controller.kernel` asks for (ConfigError, exit 2, when it cannot be had)."""
+        choice = self.cfg.controller.kernel
+        try:
+            kernel = load_kernel(choice)
+        except ImportError as exc:
+            raise ConfigError(str(exc)) from exc
+        controller = self.flight.controller
+        controller.use_kernel(kernel)
+        if kernel is not None:
+            log("tick: compiled (numba)" if controller.compiled else
+                f"tick: python (controller.kernel: {choice} covers the paper laws with paper kinematics)")
+
+    def load_params(self) -> None:
+        """Apply the stored parameters (ParamStoreError, exit 2, when the file is unusable). The default
+        location being unwritable turns storage off with a warning; an explicit `params.file` must work."""
+        store = self.params.store
+        if store is None:
+            log("parameter storage off: parameters changed over MAVLink last until the daemon stops")
+            return
+        try:
+            store.check_writable()
+        except OSError as exc:
+            if self.cfg.params.file:
+                raise ParamStoreError(f"parameter file {store.path}: cannot write there: {exc}") from exc
+            log(f"warning: parameter storage off: {exc}", logging.WARNING)
+            self.params.store = None
+            return
+        n = self.params.load_stored()
+        log(f"parameters: {n} value(s) from {store.path}" if store.path.exists()
+            else f"parameters: no file at {store.path} yet (defaults; written on the first change)")
+        self.flight.controller.configure(self.params.live)
+
+    def open(self) -> None:
+        """Load the stored parameters, bind the sim and GCS links, open the tlog and the state record, start
+        the telemetry; ParamStoreError for an unusable parameter file, LinkError when a port is taken,
+        OSError when a file cannot be opened."""
+        self.opened = True
+        self.load_kernel()
+        self.load_params()
+        self.notifier.open()
+        self.sim.open()
+        self.gcs.open()
+        if self.tlog_path:
+            self.tlog = self.reporter.tlog = mio.TlogWriter(self.tlog_path)
+        if self.recorder is not None:
+            self.recorder.open()
+            self.reporter.recorder = self.recorder
+        self._test_delay("startup-delay")
+        self.telemetry = self.reporter.telemetry = self._open_telemetry()
+        # Everything built so far lives as long as the daemon: out of the cyclic collector's sight, so that a
+        # collection in flight scans only what the loop allocated since (a full one over the start-up heap
+        # takes 8 ms here, 27 ms with numba loaded: 8-27 missed 1 kHz deadlines).
+        gc.collect()
+        gc.freeze()
+
+    def _open_telemetry(self):  # noqa: ANN202 — an attctl.telemetry.Telemetry, or None
+        tc = self.cfg.telemetry
+        if not tc.enabled:
+            return None
+        try:
+            from attctl import telemetry as tm
+        except Exception as exc:  # zenoh missing or broken: fly without it
+            log(f"warning: telemetry off: {exc}", logging.WARNING)
+            return None
+        settings = tm.TelemetrySettings(
+            enabled=True, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
+            multicast_scouting=tc.multicast_scouting, gossip=tc.gossip,
+            key_prefix=tc.key_prefix.format(sysid=self.sysid), state_hz=tc.state_hz)
+        try:
+            telemetry = tm.Telemetry(settings, log=log)
+            telemetry.set_config_provider(self.reporter.config_doc)
+            return telemetry.open()
+        except Exception as exc:
+            log(f"warning: telemetry off: {exc}", logging.WARNING)
+            return None
+
+    def stop(self, *_args: object) -> None:
+        self.running = False
+
+    def shutdown(self) -> None:
+        """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
+        self.flight.stop_rotors(self.clock(), repeats=3)
+        self.notifier.stopping()
+        self._test_delay("shutdown-delay")
+        now = self.clock()
+        rep = self.reporter
+        steps: list[tuple[str, Callable[[], object]]] = [
+            ("heartbeat", lambda: self.gcs.broadcast(now, "heartbeat", *rep.heartbeat_args()) if self.opened else None),
+            ("stats", lambda: log("stopped: rotors commanded to zero; " + json.dumps(
+                {**rep.loop_doc(now), "counters": rep.counters()}))),
+            ("telemetry", lambda: self._close_telemetry(now)),
+            ("parameters", lambda: self.params.store.close() if self.params.store is not None else None),
+            ("tlog", lambda: self.tlog.close() if self.tlog is not None else None),
+            ("state record", lambda: self.recorder.close() if self.recorder is not None else None),
+            ("links", lambda: (self.sim.close(), self.gcs.close(), self.notifier.close())),
+            ("collector", gc.unfreeze),  # what open() froze may be collected again (in-process users)
+        ]
+        for what, fn in steps:
+            try:
+                fn()
+            except Exception as exc:
+                log(f"warning: shutdown: {what}: {type(exc).__name__}: {exc}", logging.WARNING)
+
+    def _close_telemetry(self, now: float) -> None:
+        if self.telemetry is not None:
+            self.telemetry.publish_status(self.reporter.status_doc(now))
+            self.telemetry.close()
+
+    # ------------------------------------------------------------------ events
+    def _tap(self, pkt: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(pkt)
+
+    def _publish_event(self, text: str, severity: Severity) -> None:
+        """An event to the log, every GCS (STATUSTEXT) and the telemetry."""
+        log(text, level_of(int(severity)))
+        if self.opened:
+            now = self.clock()
+            self.statustext_id += 1
+            for chunk, cid, seq in services.statustext_chunks(text, self.statustext_id):
+                self.gcs.broadcast(now, "statustext", int(severity), chunk, cid, seq)
+        if self.telemetry is not None:
+            self.telemetry.publish_event(text, SEVERITY_NAMES.get(int(severity), "info"))
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> int:
+        """Loop until stopped; always shut down (rotors to zero). 0 on a clean stop, 1 on an internal error."""
+        try:
+            self._loop()
+            return 0
+        except Exception as exc:
+            self._fatal(exc)
+            return 1
+        finally:
+            self.shutdown()
+
+    def _fatal(self, exc: BaseException) -> None:
+        now = self.clock()
+        try:
+            self.flight.stop_rotors(now)
+        finally:
+            log("internal error, stopping: " + "".join(traceback.format_exception(exc)).rstrip())
+            self.events.emit(now, f"CRITICAL internal error ({type(exc).__name__}): rotors to zero",
+                             Severity.CRITICAL)
+
+    def _banner(self) -> None:
+        cfg = self.cfg
+        mode_txt = "lockstep" if self.flight.lockstep else f"real time {cfg.controller.rate_hz:g} Hz"
+        ports = {lk.name: lk.local_port for lk in self.gcs}
+        log(f"attctl run: sysid {self.sysid}, law {self.params.live.law.upper()}, {mode_txt}, "
+            f"mode {self.flight.commander.mode}; sim {cfg.links.sim}, GCS {cfg.links.gcs} (local {ports['gcs']}), "
+            f"offboard {cfg.links.offboard} (local {ports['off']})" + (", signing on" if self.key else ""))
+        # The machine-readable line whoever started us waits for: every socket is bound.
+        ready = {"sysid": self.sysid, "sim_local_port": self.sim.local_port, "gcs_local_port": ports["gcs"],
+                 "offboard_local_port": ports["off"],
+                 "zenoh_listen": self.telemetry.endpoints["listen"] if self.telemetry is not None else []}
+        log("ready " + json.dumps(ready))
+        self.notifier.ready(f"flying, sysid {self.sysid}")
+
+    def _wait_policy(self, clk: FixedRateClock | None, now: float, timeout: float) -> tuple[float, float]:
+        """(spin_first, spin_last) for the next wait (attctl.daemon.loop.Waiter)."""
+        if clk is None:  # lockstep: spin for the answer while answers come fast; a paced run barely spins
+            window = self._lockstep_window
+            return (window if self._spin_hit else min(window, 50e-6)), 0.0
+        c = self.cfg.controller
+        if c.timing == "spin":
+            return 0.0, timeout
+        if c.timing == "hybrid":
+            return 0.0, min(timeout, c.spin_us * 1e-6)
+        return 0.0, 0.0
+
+    def _loop(self) -> None:
+        cfg = self.cfg
+        apply_realtime(cfg.controller.realtime_priority, list(cfg.controller.cpu_affinity), log,
+                       spin=cfg.controller.timing == "spin" and not self.flight.lockstep)
+        self._banner()
+        fl, rep = self.flight, self.reporter
+        now = self.clock()
+        self.sim.send_heartbeat(now, rep.heartbeat_args())
+        self.gcs.broadcast(now, "heartbeat", *rep.heartbeat_args())
+        gcs_socks = [lk.udp.sock for lk in self.gcs if lk.udp is not None]
+        waiter = Waiter([self.sim.sock, *gcs_socks], self.clock)
+        sim_fd, gcs_fds = self.sim.sock.fileno(), {s.fileno() for s in gcs_socks}
+        clk = None if fl.lockstep else FixedRateClock(cfg.controller.rate_hz, self.clock)
+        deadline_wall = None if self.max_wall is None else now + self.max_wall
+        next_house = now  # housekeeping: state age, streams, watchdog — at their due times, ≥ every 5 ms
+        while self.running:
+            now = self.clock()
+            if deadline_wall is not None and now >= deadline_wall:
+                break
+            if clk is None:
+                timeout = min(next_house - now, 0.02)
+            else:  # housekeeping due in the last half period before a deadline waits for that tick
+                house_at = next_house if clk.next_deadline - next_house > 0.5 * clk.period else clk.next_deadline
+                timeout = min(house_at, clk.next_deadline) - now
+            spin_first, spin_last = self._wait_policy(clk, now, max(0.0, timeout))
+            hits = waiter.spin_hits
+            ready = waiter.wait(timeout, spin_first, spin_last)
+            now = self.clock()
+            if sim_fd in ready:  # answered while spinning: spin the full window next time
+                self._spin_hit = waiter.spin_hits > hits
+                for st in self.sim.poll(now, fl.state_timeout()):
+                    fl.on_state(st, now)
+            ticked = clk is not None and now >= clk.next_deadline
+            if ticked:
+                fl.on_deadline(now, clk)
+                now = self.clock()
+            if gcs_fds.intersection(ready):
+                # real time: leave the next deadline alone; lockstep: the SITL waits for us, answer within ~2 ms
+                until = clk.next_deadline - 0.25 * clk.period if clk is not None else now + 0.002
+                self.receiver.handle(now, max(until, now + 50e-6))
+            # real time: housekeeping (streams: up to ~0.2 ms) right after a tick or with half a period to
+            # spare, never just before a deadline (it would make that tick late)
+            if now >= next_house and (clk is None or ticked or clk.next_deadline - now > 0.5 * clk.period):
+                fl.check_state_age(now)
+                rep.side_outputs(now)
+                self.notifier.watchdog(now)
+                next_house = min(rep.scheduler.next_time(self.params.live.streams, now + 0.005), now + 0.005)
+
+    # ------------------------------------------------------------------ test-only fault hook
+    def _install_fault_hook(self, spec: str) -> None:
+        self._delays: dict[str, float] = {}
+        for item in filter(None, spec.split(",")):
+            kind, _, arg = item.partition(":")
+            if kind == "tick" and arg.isdigit():
+                self.flight.fault_at_tick = int(arg)
+            elif kind == "handler" and arg in self.receiver.table:
+                self.receiver.table[arg] = (_faulty_handler(arg), self.receiver.table[arg][1])
+            elif kind in ("startup-delay", "shutdown-delay"):
+                self._delays[kind] = float(arg)
+
+    def _test_delay(self, kind: str) -> None:
+        if kind in self._delays:
+            log(f"test hook: {kind} {self._delays[kind]:g} s")
+            time.sleep(self._delays[kind])
+
+
+def _faulty_handler(msg_type: str) -> Callable[[float, Peer, mio.MAVLinkMessage], None]:
+    def faulty(now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
+        raise InjectedFault(f"test fault injected in the {msg_type} handler")
+
+    return faulty
+
+
+__all__ = ["Daemon", "InjectedFault"]

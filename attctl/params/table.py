@@ -1,0 +1,154 @@
+"""The MAVLink parameter table: names ≤ 16 chars, all MAV_PARAM_TYPE_REAL32, validated.
+
+Pure: maps parameter names to the daemon's live settings. A set that fails
+validation changes nothing and raises `ParamError` with the reason (the
+service then answers PARAM_VALUE with the unchanged value and a STATUSTEXT).
+Changes take effect on the next control tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
+
+from attctl.config.sections import STREAMS, AttctlConfig
+from attctl.core.laws import LawParams, parse_exponent
+from attctl.core.reference import FilterParams
+from attctl.core.registry import LAW_IDS, LAW_NAMES
+
+
+class ParamError(ValueError):
+    """A refused parameter write (the message says why)."""
+
+
+STREAM_NAMES = tuple(sp.name for sp in STREAMS)
+
+
+@dataclass
+class LiveSettings:
+    """What parameters can change while flying (units in the PARAMS table)."""
+
+    law: str
+    k1: float
+    k2: float
+    exp_num: int
+    exp_den: int
+    smoothing_width: float
+    smooth_eps: float
+    observer_bw: float
+    ref_bandwidth: float
+    ref_rate_limit: float
+    ref_accel_limit: float
+    max_tilt: float
+    setpoint_timeout: float
+    state_timeout: float
+    streams: dict[str, float] = field(default_factory=dict)
+    version: int = 0  # bumped on every accepted change
+
+    @classmethod
+    def from_config(cls, cfg: AttctlConfig) -> LiveSettings:
+        e = parse_exponent(cfg.controller.exponent)
+        s = cfg.streams
+        return cls(
+            law=cfg.controller.law, k1=cfg.controller.k1, k2=cfg.controller.k2,
+            exp_num=e.numerator, exp_den=e.denominator, smoothing_width=cfg.controller.smoothing_width,
+            smooth_eps=cfg.controller.smooth_eps, observer_bw=cfg.controller.observer_bandwidth,
+            ref_bandwidth=cfg.reference.bandwidth, ref_rate_limit=cfg.reference.rate_limit,
+            ref_accel_limit=cfg.reference.accel_limit, max_tilt=cfg.reference.max_tilt,
+            setpoint_timeout=cfg.safety.setpoint_timeout, state_timeout=cfg.safety.state_timeout,
+            streams={n: float(getattr(s, n)) for n in STREAM_NAMES},
+        )
+
+    def law_params(self) -> LawParams:
+        return LawParams(self.k1, self.k2, Fraction(self.exp_num, self.exp_den), self.smoothing_width,
+                         self.smooth_eps, self.observer_bw)
+
+    def filter_params(self) -> FilterParams:
+        return FilterParams(self.ref_bandwidth, self.ref_rate_limit, self.ref_accel_limit)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    attr: str
+    lo: float
+    hi: float
+    integer: bool = False
+    doc: str = ""
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("ATC_LAW", "law", 0, max(LAW_IDS.values()), True,
+              "control law: 0 = CBSC, 1 = SFTBSC, 2 = NFTBSC (the paper's), 3 = SNFTBSC (attctl's own)"),
+    ParamSpec("ATC_K1", "k1", 1e-3, 1000.0, False, "gain k1 of the virtual control α (eq. 11), 1/s"),
+    ParamSpec("ATC_K2", "k2", 1e-3, 1000.0, False, "gain k2 of the torque law (eq. 14), 1/s"),
+    ParamSpec("ATC_EXP_NUM", "exp_num", 1, 99, True, "exponent 2s-1 = NUM/DEN: numerator (odd)"),
+    ParamSpec("ATC_EXP_DEN", "exp_den", 1, 99, True, "exponent 2s-1 = NUM/DEN: denominator (odd)"),
+    ParamSpec("ATC_SMOOTH_L", "smoothing_width", 1e-3, 10.0, False, "smoothing width l of eq. (11), rad"),
+    ParamSpec("ATC_SMOOTH_EPS", "smooth_eps", 1e-3, 10.0, False,
+              "SNFTBSC: width ε of the regularised powers, rad (z1) and rad/s (z2)"),
+    ParamSpec("ATC_ESO_BW", "observer_bw", 0.0, 200.0, False,
+              "SNFTBSC: disturbance-observer bandwidth, rad/s, 0 = off"),
+    ParamSpec("ATC_REF_BW", "ref_bandwidth", 0.1, 100.0, False, "setpoint filter bandwidth, rad/s"),
+    ParamSpec("ATC_REF_RATE", "ref_rate_limit", 0.01, 50.0, False, "setpoint filter rate limit, rad/s"),
+    ParamSpec("ATC_REF_ACC", "ref_accel_limit", 0.1, 1000.0, False, "setpoint filter accel limit, rad/s²"),
+    ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad"),
+    ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s"),
+    ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
+    *(ParamSpec(sp.param, f"streams.{sp.name}", sp.min_hz, sp.max_hz, False, f"{sp.message} rate, Hz")
+      for sp in STREAMS),
+)
+PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
+ID_TO_LAW = {v: k for k, v in LAW_IDS.items()}
+
+
+def get_param(live: LiveSettings, name: str) -> float:
+    """Current value of parameter `name` as a float."""
+    spec = PARAMS[PARAM_INDEX[name]]
+    if spec.attr == "law":
+        return float(LAW_IDS[live.law])
+    if spec.attr.startswith("streams."):
+        return float(live.streams[spec.attr.split(".", 1)[1]])
+    return float(getattr(live, spec.attr))
+
+
+def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
+    """A copy of `live` with `name` = `value`, or ParamError saying why not."""
+    if name not in PARAM_INDEX:
+        raise ParamError(f"unknown parameter {name!r}")
+    spec = PARAMS[PARAM_INDEX[name]]
+    if not math.isfinite(value):
+        raise ParamError(f"{name}: value must be finite, got {value}")
+    if not (spec.lo <= value <= spec.hi):
+        raise ParamError(f"{name}: {value:g} out of range [{spec.lo:g}, {spec.hi:g}]")
+    if spec.integer:
+        if abs(value - round(value)) > 1e-6:
+            raise ParamError(f"{name}: must be an integer, got {value:g}")
+        value = int(round(value))
+    if spec.attr == "law":
+        new = replace(live, law=ID_TO_LAW[int(value)])
+    elif spec.attr.startswith("streams."):
+        streams = dict(live.streams)
+        streams[spec.attr.split(".", 1)[1]] = float(value)
+        new = replace(live, streams=streams)
+    else:
+        new = replace(live, **{spec.attr: value})
+    if spec.attr in ("exp_num", "exp_den"):
+        try:
+            parse_exponent(Fraction(new.exp_num, new.exp_den))
+        except ValueError as exc:
+            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den}: {exc}") from exc
+        if Fraction(new.exp_num, new.exp_den) != Fraction(new.exp_num, new.exp_den).limit_denominator(99) or \
+                math.gcd(new.exp_num, new.exp_den) != 1:
+            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den} must be in lowest terms")
+    new.version = live.version + 1
+    return new
+
+
+def all_params(live: LiveSettings) -> list[tuple[str, float]]:
+    """[(name, value)] in index order."""
+    return [(p.name, get_param(live, p.name)) for p in PARAMS]
+
+
+assert set(LAW_NAMES) == set(LAW_IDS)

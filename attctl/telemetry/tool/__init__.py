@@ -1,0 +1,2 @@
+"""`attctl telemetry`: subscribe and print, record MCAP, serve Foxglove.
+"""

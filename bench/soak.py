@@ -390,7 +390,7 @@ class Soak:
         fb_res = [f["resumed"] - f["resume_sent"] for f in self.fallbacks if f.get("resumed") is not None]
         cols = read_state(self.state)
         w = np.array([cols[k] for k in ("w1", "w2", "w3", "w4")])
-        u = np.array([cols[k] for k in ("u2", "u3", "u4")])
+        u = np.array([cols[f"torque_applied_{ax}"] for ax in ("roll", "pitch", "yaw")])
         t = np.array(cols["t"])
         n_kills = sum(1 for _, e in self.events if e == "SITL SIGKILL")
         flood_ticks = [(int(((t >= f0) & (t <= f1)).sum()), a.rate * (f1 - f0), n / (f1 - f0))

@@ -2,8 +2,9 @@
 
 As PX4's commander, it alone decides whether the vehicle is armed and which mode it
 flies; the MAVLink receiver only asks. Time and events go in, `Decision`s come out
-(MAV_RESULT, STATUSTEXT notices, and what the service must do: restart the reference
-from the current attitude, publish the changed status, command idle rotors now).
+(MAV_RESULT, STATUSTEXT notices, and what the tick must do: restart the reference
+from the current attitude, report the changed status); `status(has_state)` is what the
+vehicle reports, as one value. Idle rotors in a failsafe are the tick's one command.
 No sockets, no clocks read here: t is the control clock (sim time in lockstep).
 
     BOOT (no vehicle state yet) → STANDBY (disarmed, rotors 0) ⇄ ACTIVE (armed)
@@ -43,6 +44,19 @@ PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFF
             8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
 PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 7: "RTGS",
                 8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF"}
+
+
+class Status(NamedTuple):
+    """What the vehicle reports, as one value (attctl.control.commander.Commander.status): the mode flown
+    and the one requested, armed, the failsafe text (None: none), MAV_STATE, and whether it changed since the
+    last status the reporter was given."""
+
+    mode: str = "HOLD"
+    requested_mode: str = "HOLD"
+    armed: bool = False
+    failsafe: str | None = None
+    system_state: int = 1
+    changed: bool = False
 
 
 class SystemState(IntEnum):
@@ -92,7 +106,6 @@ class Decision(NamedTuple):
     notices: tuple[Notice, ...] = ()
     reset_reference: bool = False
     status_changed: bool = False
-    idle_now: bool = False
     log: tuple[str, ...] = ()  # lines for the daemon's log only (not STATUSTEXT)
 
 
@@ -132,6 +145,11 @@ class Commander:
         if not has_state:
             return SystemState.BOOT
         return SystemState.ACTIVE if self.armed else SystemState.STANDBY
+
+    def status(self, has_state: bool, changed: bool = False) -> Status:
+        """What the vehicle reports now, as a value (`changed`: the caller's flag, passed through)."""
+        return Status(self.effective_mode, self.mode, self.armed, self.failsafe_text(),
+                      int(self.system_state(has_state)), changed)
 
     def failsafe_text(self) -> str | None:
         """The failsafe reason as the status reports it (state failsafe first, then setpoint loss)."""
@@ -240,4 +258,4 @@ class Commander:
             return Decision(notices=(Notice(f"Failsafe cleared ({prev}): vehicle state OK", Severity.NOTICE),),
                             reset_reference=True, status_changed=True)
         return Decision(notices=(Notice(f"FAILSAFE {reason}: rotors idle", Severity.CRITICAL),),
-                        status_changed=True, idle_now=True)
+                        status_changed=True)

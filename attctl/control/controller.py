@@ -5,8 +5,9 @@ PX4's `AttitudeControl` library: `configure(settings)` pushes changed parameters
 (PX4's `parameters_updated()`), `reset(state)` restarts the setpoint filter from the
 measured attitude (arming, mode changes, failsafe recovery — no reference jump), and
 `update(t, dt, state, mode, setpoint, ...)` computes one tick on the scalar forms of
-attctl.core. Vectors are tuples of three floats (roll, pitch, yaw): angles rad, rates
-rad/s, torques [u2, u3, u4] N·m; rotor speeds (Ω1..Ω4) rad/s; controls Ω_i/Ω_max ∈ [0, 1].
+attctl.core (or the compiled twin), the Lyapunov certificate included. Vectors are tuples
+of three floats (roll, pitch, yaw): angles rad, rates rad/s, torques [u2, u3, u4] N·m; rotor
+speeds (Ω1..Ω4) rad/s; controls Ω_i/Ω_max ∈ [0, 1].
 
 References by mode: TRAJECTORY — the paper's section IV references with t = 0 at mode
 entry; HOLD — level attitude at the yaw held at entry, through the setpoint filter;
@@ -177,13 +178,18 @@ class AttitudeController:
 
     def update(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
                setpoint: Setpoint | None, armed: bool) -> TickOutput:
-        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4); the
-        Lyapunov certificate is `certify`'s.
+        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4) and, for the
+        laws the analysis covers, the live Lyapunov certificate (eqs. 17–19, Lemma 2).
 
         Disarmed: the law still runs (telemetry shows what it would do) but the rotors get 0 and the
         filter follows the measured attitude, so arming starts without a jump."""
         if self._step is not None:
-            return self._update_compiled(t, dt, state, mode, mode_entry_t, setpoint, armed)
+            return self._certify(t, self._update_compiled(t, dt, state, mode, mode_entry_t, setpoint, armed))
+        return self._certify(t, self._update_python(t, dt, state, mode, mode_entry_t, setpoint, armed))
+
+    def _update_python(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
+                       setpoint: Setpoint | None, armed: bool) -> TickOutput:
+        """`update` on the scalar forms of attctl.core, without the certificate."""
         ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
         u, z1, z2 = self.law.step(t, state, ref)
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
@@ -239,10 +245,9 @@ class AttitudeController:
             return TickOutput(ref, z1, z2, u)
         return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
 
-    def certify(self, t: float, out: TickOutput) -> TickOutput:
+    def _certify(self, t: float, out: TickOutput) -> TickOutput:
         """`out` with the live Lyapunov certificate of its z1, z2 (eqs. 17–19, Lemma 2) at control time t (s),
-        for the laws the analysis covers; `out` itself otherwise. Kept out of `update` so the daemon sends
-        the commands first: the certificate does not change them."""
+        for the laws the analysis covers; `out` itself otherwise."""
         if self.monitor is None:
             return out
         return TickOutput(*out[:-1], self.monitor.update(t, out.z1, out.z2))  # (faster than _replace)

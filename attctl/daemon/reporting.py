@@ -1,11 +1,13 @@
 """What the daemon reports, and when: heartbeats, GCS streams, telemetry documents, the per-tick record.
 
-`Reporter` assembles the documents from the flight, the loop statistics and the links
-(`heartbeat_args`, `snapshot` for the GCS streams, `status_doc` / `loop_doc` /
-`config_doc` for Zenoh), sends the streams that are due and the 1 Hz housekeeping
+`Reporter` keeps the last `TickSample` and the last `Status` it was handed (it holds no
+reference to the tick) and assembles the documents from them, the loop statistics and the
+links (`heartbeat_args`, `snapshot` for the GCS streams, `status_doc` / `loop_doc` /
+`config_doc` for Zenoh); it sends the streams that are due and the 1 Hz housekeeping
 (sim-link heartbeat, loop and status telemetry, tlog and record flush), and records each
-tick (`record`: state CSV row and telemetry sample). Decimated side outputs: they never
-hold up the tick.
+sample (`record`: state CSV row and telemetry `state` document, both generated from the
+sample's field table, attctl.control.sample). Decimated side outputs: they never hold up
+the tick.
 """
 
 from __future__ import annotations
@@ -16,12 +18,11 @@ from typing import Any
 
 from attctl.config.schema import to_dict
 from attctl.config.sections import AttctlConfig
-from attctl.control.commander import custom_mode_of
-from attctl.control.controller import TickOutput
+from attctl.control.commander import Status, custom_mode_of
+from attctl.control.sample import TickSample, idle_sample, state_doc
 from attctl.daemon.loop import LoopStats
 from attctl.daemon.recorder import StateRecorder
 from attctl.daemon.sim_link import SimLink
-from attctl.daemon.tick import Flight
 from attctl.gcs.links import GcsLinks, Peer
 from attctl.gcs.params import ParamService
 from attctl.gcs.streams import Snapshot, StreamScheduler, build
@@ -29,17 +30,20 @@ from attctl.mavlink import codec as mio
 from attctl.params.table import all_params
 
 MAV = mio.MAV
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 class Reporter:
     """Documents, streams and records (module docstring). `telemetry`, `tlog` and `recorder` may be None."""
 
-    def __init__(self, cfg: AttctlConfig, flight: Flight, params: ParamService, gcs: GcsLinks, sim: SimLink,
-                 scheduler: StreamScheduler, stats: LoopStats, counters: Iterable[Counter[str]],
+    def __init__(self, cfg: AttctlConfig, status: Status, thrust_max: float, params: ParamService, gcs: GcsLinks,
+                 sim: SimLink, scheduler: StreamScheduler, stats: LoopStats, counters: Iterable[Counter[str]],
                  start: float) -> None:
+        """`status`: the vehicle's status before the first tick; `thrust_max` (N) normalises ATTITUDE_TARGET's
+        thrust."""
         self.cfg = cfg
-        self.flight = flight
+        self.status = status
+        self.last: TickSample = idle_sample(0.0, params.live.law, status)
+        self.lockstep = cfg.controller.lockstep
         self.params = params
         self.gcs = gcs
         self.sim = sim
@@ -50,7 +54,7 @@ class Reporter:
         self.telemetry: Any = None
         self.tlog: mio.TlogWriter | None = None
         self.recorder: StateRecorder | None = None
-        self.thrust_max = flight.controller.thrust_max
+        self.thrust_max = thrust_max
         self.autopilot = MAV.MAV_AUTOPILOT_PX4 if cfg.mavlink.autopilot == "px4" else MAV.MAV_AUTOPILOT_GENERIC
         self.period_us = 1e6 / cfg.controller.rate_hz
         self.next_1hz = start + 1.0
@@ -65,46 +69,60 @@ class Reporter:
             total.update(c)
         return dict(total)
 
+    def state_age(self, now: float) -> float | None:
+        """Age (monotonic s) of the state the last sample flew on, None before the first."""
+        rx = self.last.state_received
+        return None if rx is None else now - rx
+
+    def state_timeout(self) -> float:
+        """Monotonic age (s) beyond which the vehicle state counts as lost (as the tick decides it)."""
+        return self.cfg.safety.lockstep_state_timeout if self.lockstep else self.params.live.state_timeout
+
     def heartbeat_args(self) -> tuple[int, int, int, int, int]:
-        c = self.flight.commander
-        base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if c.armed else 0)
-        return (MAV.MAV_TYPE_QUADROTOR, self.autopilot, base, custom_mode_of(c.effective_mode),
-                int(c.system_state(self.flight.state is not None)))
+        st = self.status
+        base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if st.armed else 0)
+        return (MAV.MAV_TYPE_QUADROTOR, self.autopilot, base, custom_mode_of(st.mode), st.system_state)
 
     def config_doc(self) -> dict:
         live = self.params.live
         return {"config": to_dict(self.cfg), "params": dict(all_params(live)), "law": live.law,
-                "mode": self.flight.commander.effective_mode}
+                "mode": self.status.mode}
 
     def status_doc(self, now: float) -> dict:
-        c = self.flight.commander
-        age = self.flight.state_age(now)
+        st = self.status
+        age = self.state_age(now)
         peers = self.gcs.peer_counts()
-        return {"armed": c.armed, "mode": c.effective_mode, "requested_mode": c.mode, "failsafe": c.failsafe_text(),
+        return {"armed": st.armed, "mode": st.mode, "requested_mode": st.requested_mode, "failsafe": st.failsafe,
                 "law": self.params.live.law,
                 "links": {"sim": {"state_age_ms": None if age is None else age * 1000.0,
-                                  "healthy": c.failsafe is None and age is not None},
+                                  "healthy": st.failsafe is None and age is not None},
                           "gcs_peers": peers.get("gcs", 0), "offboard_peers": peers.get("off", 0)},
                 "counters": self.counters()}
 
     def loop_doc(self, now: float) -> dict:
-        age = self.flight.state_age(now)
-        return {"rate_hz": self.cfg.controller.rate_hz, "lockstep": self.flight.lockstep, **self.stats.doc(),
+        age = self.state_age(now)
+        return {"rate_hz": self.cfg.controller.rate_hz, "lockstep": self.lockstep, **self.stats.doc(),
                 "state_age_ms": None if age is None else age * 1000.0}
+
+    def _prearm_ok(self, now: float) -> bool:
+        """Arming would be accepted now (attctl.control.commander.Commander.arm_refusal on the last status)."""
+        st, age = self.status, self.state_age(now)
+        if st.armed:
+            return True
+        return st.failsafe is None and age is not None and age <= self.state_timeout()
 
     def snapshot(self, now: float, health: bool = True) -> Snapshot:
         """What the streams report now; `health`: recompute the load and error count (else the last ones)."""
-        fl = self.flight
-        st, out, c = fl.state, fl.out, fl.commander
+        last = self.last
+        out, has_state = last.out, last.state_received is not None
         if health:  # SYS_STATUS's load and error count: not for every stream's snapshot
             self._load = int(min(1000, self.stats.compute.summary()["p50"] / self.period_us * 1000))
             self._errors = sum(v for k, v in self.counters().items()
                                if "reject" in k or "refused" in k or "malformed" in k)
         load, errors = self._load, self._errors
-        return Snapshot(now - self.start, self.heartbeat_args(), st.angles if st else _ZERO3,
-                        st.rates if st else _ZERO3, out.ref, out.thrust / self.thrust_max, out.controls,
-                        out.torque_cmd, out.torque, healthy=c.failsafe is None and st is not None,
-                        prearm_ok=c.armed or c.arm_refusal(fl.state_age(now), fl.state_timeout()) is None,
+        return Snapshot(now - self.start, self.heartbeat_args(), last.attitude, last.rates, out.ref,
+                        out.thrust / self.thrust_max, out.controls, out.torque_cmd, out.torque,
+                        healthy=self.status.failsafe is None and has_state, prearm_ok=self._prearm_ok(now),
                         load_permille=load, errors=errors, lyapunov=out.lyapunov)
 
     # -- sending ------------------------------------------------------------------------------------------------
@@ -114,8 +132,9 @@ class Reporter:
         for msg, args in build(name, self.snapshot(now, health=name == "sys_status")):
             peer.reply(now, msg, *args)
 
-    def status_changed(self, now: float) -> None:
+    def status_changed(self, now: float, status: Status) -> None:
         """The commander changed what the vehicle reports: status telemetry and a heartbeat at once."""
+        self.status = status
         if self.telemetry is not None:
             self.telemetry.publish_status(self.status_doc(now))
         self.gcs.broadcast(now, "heartbeat", *self.heartbeat_args())
@@ -128,7 +147,7 @@ class Reporter:
             for name in due:
                 for msg, args in build(name, snap):
                     self.gcs.broadcast(now, msg, *args)
-        if self.flight.state is None and now >= self.next_sim_hello:
+        if self.last.state_received is None and now >= self.next_sim_hello:
             # until the vehicle answers, say hello often so that a SITL started after us finds us at once
             self.next_sim_hello = now + 0.1
             self.sim.send_heartbeat(now, self.heartbeat_args())
@@ -145,30 +164,13 @@ class Reporter:
             if self.recorder is not None:
                 self.recorder.flush()
 
-    def record(self, t: float, out: TickOutput) -> None:
-        """One tick into the state record and the telemetry (each only when configured)."""
+    def record(self, sample: TickSample) -> None:
+        """One tick's sample: kept as the last one, into the state record and the telemetry (each only when
+        configured; the telemetry decimated to telemetry.state_hz)."""
+        self.last = sample
+        self.status = sample.status
         tm, rec = self.telemetry, self.recorder
-        if tm is not None and not tm.state_due(t):
-            tm = None  # decimated away: do not build the sample
-        if tm is None and rec is None:
-            return
-        fl = self.flight
-        st = fl.state
-        ang = st.angles if st is not None else _ZERO3
-        rates = st.rates if st is not None else _ZERO3
-        mode, armed = fl.commander.effective_mode, fl.commander.armed
         if rec is not None:
-            rec.write(t, mode, armed, (*ang, *rates, *out.ref.angle, *out.ref.rate, *out.z1, *out.z2,
-                                       *out.torque_cmd, *out.torque, out.thrust, *out.rotor_speed), out.saturated)
-        if tm is not None:
-            ly = out.lyapunov
-            tm.publish_state(t, {
-                "t": t, "seq": fl.seq, "law": self.params.live.law, "armed": armed, "mode": mode,
-                "attitude": list(ang), "rates": list(rates), "ref": [float(v) for v in out.ref.angle],
-                "ref_rate": [float(v) for v in out.ref.rate], "z1": list(out.z1), "z2": list(out.z2),
-                "torque": list(out.torque_cmd), "torque_applied": list(out.torque), "thrust": out.thrust,
-                "rotor_speed": list(out.rotor_speed), "saturated": out.saturated,
-                **({} if ly is None else {"lyapunov": {
-                    "V": list(ly.V), "V_region": ly.V_region, "in_region": list(ly.in_region),
-                    "t_entry_s": None if ly.t_entry_s == (None, None, None) else list(ly.t_entry_s),
-                    "T_s_bound": list(ly.T_s_bound)}})})
+            rec.write(sample)
+        if tm is not None and tm.state_due(sample.t):
+            tm.publish_state(sample.t, state_doc(sample))

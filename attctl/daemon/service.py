@@ -1,10 +1,10 @@
 """`attctl run`: the controller daemon — wiring only (the command line is in attctl.cli).
 
 The parts, each unit-tested alone: `sim_link` (vehicle state in, actuator controls out),
-`flight` (the tick: commander's decisions carried out, `controller` run on attctl.core),
+`tick` (one pass: commander, `controller` on attctl.core, one send, one sample),
 `commander` (arming, modes, failsafes), `gcs` (the MAVLink ground-station side:
-receiver, commands, parameters, streams), `reporting` (heartbeats, streams, telemetry
-documents, the record), `telemetry` (Zenoh), `recorder` and the tlog.
+receiver, commands, parameters, setpoints, streams), `reporting` (heartbeats, streams,
+telemetry documents, the record), `telemetry` (Zenoh), `recorder` and the tlog.
 
 `Daemon.__init__` only builds them (no I/O); `open()` binds the sockets and opens the
 files; `run()` is `try: loop finally: shutdown()`, and `shutdown()` always commands the
@@ -12,9 +12,10 @@ rotors to zero first. An unexpected exception in a tick or a handler → rotors 
 a CRITICAL STATUSTEXT, the traceback in the log, exit 1.
 
 One tick (lockstep): `SimLink.poll` decodes an ATTITUDE into a `VehicleState` →
-`Flight.on_state` → the commander's checks → `AttitudeController.update` (reference,
-law, eq. (4) allocation) → `SimLink.send_controls` (HIL_ACTUATOR_CONTROLS) →
-`Reporter.record` (state record, telemetry sample).
+`Tick.on_state` → the commander's checks → `AttitudeController.update` (reference,
+law, eq. (4) allocation, certificate) → `SimLink.send_controls` (HIL_ACTUATOR_CONTROLS,
+once) → the `TickSample` returned → `Reporter.record` (state record, telemetry sample);
+then the loop publishes what the pass queued (`Tick.drain`: notices, log lines, status).
 
 Clocks: the monotonic clock is read once per loop iteration (`now`) and passed down. In
 lockstep the tick runs once per vehicle-state message and the control clock is the sim
@@ -45,12 +46,13 @@ from attctl.daemon.recorder import StateRecorder
 from attctl.daemon.reporting import Reporter
 from attctl.daemon.sdnotify import Notifier
 from attctl.daemon.sim_link import SimLink
-from attctl.daemon.tick import Flight
+from attctl.daemon.tick import Tick
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLinks, LinkSpec, Peer
 from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
+from attctl.gcs.setpoints import setpoint_handler
 from attctl.gcs.streams import StreamScheduler
 from attctl.mavlink import codec as mio
 from attctl.mavlink.signing import signing_key_from_file
@@ -112,26 +114,25 @@ class Daemon:
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
                             links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
         store = ParamStore(cfg.params.file or default_path(links.sysid), links.sysid) if cfg.params.store else None
-        self.params = ParamService(live, self.gcs, self.events, log, lambda: self.flight.control_time(), store)
+        self.params = ParamService(live, self.gcs, self.events, log, lambda: self.tick.control_time(), store)
         self.stats = LoopStats()
         commander = Commander(cfg.mode, safety.auto_arm, safety.offboard_auto_resume)
-        self.flight = Flight(commander, controller, self.params, self.sim, self.events,
-                             self.stats, lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
-                             lockstep_state_timeout=safety.lockstep_state_timeout,
-                             quat_tolerance=safety.quat_tolerance, max_rate=safety.max_rate, log=log)
+        self.tick = Tick(commander, controller, self.sim, self.stats, lambda: self.params.live,
+                         lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
+                         lockstep_state_timeout=safety.lockstep_state_timeout)
         scheduler = StreamScheduler(clock())
-        commands = CommandHandler(self.flight, lambda now, name, peer: self.reporter.send_stream(now, name, peer),
+        commands = CommandHandler(self.tick, lambda now, name, peer: self.reporter.send_stream(now, name, peer),
                                   self.params, scheduler, lambda n: float(getattr(cfg.streams, n)), self.events,
                                   links.sysid)
+        on_setpoint = setpoint_handler(self.tick.on_setpoint, lambda: self.params.live, safety.quat_tolerance,
+                                       safety.max_rate, self.tick.control_time)
         self.receiver = GcsReceiver(self.gcs, links.sysid, links.compid, commands, self.params, self.events,
-                                    self.flight.on_setpoint,
-                                    lambda now, mode: self.flight.set_mode(now, mode, "SET_MODE"),
+                                    on_setpoint, lambda now, mode: self.tick.set_mode(now, mode, "SET_MODE"),
                                     lambda now: int((now - self.reporter.start) * 1e9), self._tap, log, clock)
-        self.reporter = Reporter(cfg, self.flight, self.params, self.gcs, self.sim, scheduler, self.stats,
+        self.reporter = Reporter(cfg, self.tick.status(), controller.thrust_max, self.params, self.gcs, self.sim,
+                                 scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
-                                  self.flight.counters, controller.counters), clock())
-        self.flight.on_status = self.reporter.status_changed
-        self.flight.on_sample = self.reporter.record
+                                  self.tick.counters, controller.counters), clock())
         self.recorder = StateRecorder(cfg.record.state_file) if cfg.record.state_file else None
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
@@ -151,7 +152,7 @@ class Daemon:
             kernel = load_kernel(choice)
         except ImportError as exc:
             raise ConfigError(str(exc)) from exc
-        controller = self.flight.controller
+        controller = self.tick.controller
         controller.use_kernel(kernel)
         if kernel is not None:
             log("tick: compiled (numba)" if controller.compiled else
@@ -175,7 +176,7 @@ class Daemon:
         n = self.params.load_stored()
         log(f"parameters: {n} value(s) from {store.path}" if store.path.exists()
             else f"parameters: no file at {store.path} yet (defaults; written on the first change)")
-        self.flight.controller.configure(self.params.live)
+        self.tick.controller.configure(self.params.live)
 
     def open(self) -> None:
         """Load the stored parameters, bind the sim and GCS links, open the tlog and the state record, start
@@ -226,7 +227,7 @@ class Daemon:
 
     def shutdown(self) -> None:
         """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
-        self.flight.stop_rotors(self.clock(), repeats=3)
+        self.tick.stop_rotors(self.clock(), repeats=3)
         self.notifier.stopping()
         self._test_delay("shutdown-delay")
         now = self.clock()
@@ -284,7 +285,7 @@ class Daemon:
     def _fatal(self, exc: BaseException) -> None:
         now = self.clock()
         try:
-            self.flight.stop_rotors(now)
+            self.tick.stop_rotors(now)
         finally:
             log("internal error, stopping: " + "".join(traceback.format_exception(exc)).rstrip())
             self.events.emit(now, f"CRITICAL internal error ({type(exc).__name__}): rotors to zero",
@@ -292,10 +293,10 @@ class Daemon:
 
     def _banner(self) -> None:
         cfg = self.cfg
-        mode_txt = "lockstep" if self.flight.lockstep else f"real time {cfg.controller.rate_hz:g} Hz"
+        mode_txt = "lockstep" if self.tick.lockstep else f"real time {cfg.controller.rate_hz:g} Hz"
         ports = {lk.name: lk.local_port for lk in self.gcs}
         log(f"attctl run: sysid {self.sysid}, law {self.params.live.law.upper()}, {mode_txt}, "
-            f"mode {self.flight.commander.mode}; sim {cfg.links.sim}, GCS {cfg.links.gcs} (local {ports['gcs']}), "
+            f"mode {self.tick.commander.mode}; sim {cfg.links.sim}, GCS {cfg.links.gcs} (local {ports['gcs']}), "
             f"offboard {cfg.links.offboard} (local {ports['off']})" + (", signing on" if self.key else ""))
         # The machine-readable line whoever started us waits for: every socket is bound.
         ready = {"sysid": self.sysid, "sim_local_port": self.sim.local_port, "gcs_local_port": ports["gcs"],
@@ -319,16 +320,16 @@ class Daemon:
     def _loop(self) -> None:
         cfg = self.cfg
         apply_realtime(cfg.controller.realtime_priority, list(cfg.controller.cpu_affinity), log,
-                       spin=cfg.controller.timing == "spin" and not self.flight.lockstep)
+                       spin=cfg.controller.timing == "spin" and not self.tick.lockstep)
         self._banner()
-        fl, rep = self.flight, self.reporter
+        tick, rep = self.tick, self.reporter
         now = self.clock()
         self.sim.send_heartbeat(now, rep.heartbeat_args())
         self.gcs.broadcast(now, "heartbeat", *rep.heartbeat_args())
         gcs_socks = [lk.udp.sock for lk in self.gcs if lk.udp is not None]
         waiter = Waiter([self.sim.sock, *gcs_socks], self.clock)
         sim_fd, gcs_fds = self.sim.sock.fileno(), {s.fileno() for s in gcs_socks}
-        clk = None if fl.lockstep else FixedRateClock(cfg.controller.rate_hz, self.clock)
+        clk = None if tick.lockstep else FixedRateClock(cfg.controller.rate_hz, self.clock)
         deadline_wall = None if self.max_wall is None else now + self.max_wall
         next_house = now  # housekeeping: state age, streams, watchdog — at their due times, ≥ every 5 ms
         while self.running:
@@ -346,23 +347,40 @@ class Daemon:
             now = self.clock()
             if sim_fd in ready:  # answered while spinning: spin the full window next time
                 self._spin_hit = waiter.spin_hits > hits
-                for st in self.sim.poll(now, fl.state_timeout()):
-                    fl.on_state(st, now)
+                for st in self.sim.poll(now, tick.state_timeout()):
+                    sample = tick.on_state(st, now)
+                    if sample is not None:
+                        rep.record(sample)
+                        self._publish(now)
             ticked = clk is not None and now >= clk.next_deadline
             if ticked:
-                fl.on_deadline(now, clk)
+                rep.record(tick.on_deadline(now, clk))
+                self._publish(now)
                 now = self.clock()
             if gcs_fds.intersection(ready):
                 # real time: leave the next deadline alone; lockstep: the SITL waits for us, answer within ~2 ms
                 until = clk.next_deadline - 0.25 * clk.period if clk is not None else now + 0.002
                 self.receiver.handle(now, max(until, now + 50e-6))
+                self._publish(now)
             # real time: housekeeping (streams: up to ~0.2 ms) right after a tick or with half a period to
             # spare, never just before a deadline (it would make that tick late)
             if now >= next_house and (clk is None or ticked or clk.next_deadline - now > 0.5 * clk.period):
-                fl.check_state_age(now)
+                tick.check_state_age(now)
+                self._publish(now)
                 rep.side_outputs(now)
                 self.notifier.watchdog(now)
                 next_house = min(rep.scheduler.next_time(self.params.live.streams, now + 0.005), now + 0.005)
+
+    def _publish(self, now: float) -> None:
+        """What the tick's passes and the GCS requests queued: notices (STATUSTEXT, telemetry, log), log lines,
+        and the status when it changed (status telemetry and a heartbeat at once)."""
+        notices, lines, status = self.tick.drain()
+        for text, severity in notices:
+            self.events.emit(now, text, severity)
+        for line in lines:
+            log(line)
+        if status is not None:
+            self.reporter.status_changed(now, status)
 
     # ------------------------------------------------------------------ test-only fault hook
     def _install_fault_hook(self, spec: str) -> None:
@@ -370,7 +388,7 @@ class Daemon:
         for item in filter(None, spec.split(",")):
             kind, _, arg = item.partition(":")
             if kind == "tick" and arg.isdigit():
-                self.flight.fault_at_tick = int(arg)
+                self.tick.fault_at_tick = int(arg)
             elif kind == "handler" and arg in self.receiver.table:
                 self.receiver.table[arg] = (_faulty_handler(arg), self.receiver.table[arg][1])
             elif kind in ("startup-delay", "shutdown-delay"):

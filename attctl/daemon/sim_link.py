@@ -6,8 +6,10 @@ listening link the first sender, replaced only once it has been silent for the s
 timeout), decodes and validates it into `VehicleState`, and sends the one
 `HIL_ACTUATOR_CONTROLS` form there is: controls[0..3] = Ω_i/Ω_max ∈ [0, 1], `mode` with
 MAV_MODE_FLAG_SAFETY_ARMED when armed, `flags` HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP in
-lockstep, time_usec echoing the µs stamp of the state it answers. `classify_step`
-tells the lockstep driver what a new state's time stamp means.
+lockstep, time_usec echoing the µs stamp of the state it answers. A state that decodes but
+is refused (non-finite, out of range, not a unit quaternion) comes out as a `RejectedState`
+with its time stamp, so that in lockstep it is still answered. Only the vehicle is
+remembered: a stranger's datagram is counted and dropped, never added anywhere.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ import math
 import socket
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from attctl.control.events import EventSink, Severity
+from attctl.control.vehicle import RejectedState, VehicleState
 from attctl.core.angles import quat_to_euler_scalar
 from attctl.mavlink import codec as mio
 from attctl.mavlink.udp import UdpLink, same_addr
@@ -27,33 +29,6 @@ MAV = mio.MAV
 _ZERO12 = (0.0,) * 12
 _ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
 _ANGLE_LIMIT = math.pi + 1e-3  # rad: a reported angle beyond ±π (+ rounding) is not an attitude
-
-
-@dataclass(slots=True)
-class VehicleState:
-    """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
-    rad/s, received (monotonic s), t_us the vehicle time stamp exactly as sent (µs), which every
-    HIL_ACTUATOR_CONTROLS answering this state must carry."""
-
-    t: float
-    angles: tuple[float, float, float]
-    rates: tuple[float, float, float]
-    received: float
-    t_us: int
-
-
-def classify_step(prev_t_us: int | None, t_us: int, period_us: int) -> str:
-    """What a lockstep state stamped t_us (µs) means after one stamped prev_t_us: 'first', 'restart' (time
-    went backwards: the vehicle restarted), 'repeat' (a resend: answer it again), 'mismatch' (the sim step is
-    not our control period) or 'ok'."""
-    if prev_t_us is None:
-        return "first"
-    dt_us = t_us - prev_t_us
-    if dt_us < 0:
-        return "restart"
-    if dt_us == 0:
-        return "repeat"
-    return "ok" if dt_us == period_us else "mismatch"
 
 
 class SimLink:
@@ -83,7 +58,8 @@ class SimLink:
 
     def open(self) -> None:
         """Bind the UDP socket (LinkError when the port is taken or the host unknown)."""
-        self.link = UdpLink(self.endpoint, name="sim link", peer_timeout=5.0, reply_to_peers=False)
+        self.link = UdpLink(self.endpoint, name="sim link", peer_timeout=5.0, reply_to_peers=False,
+                            auto_peers=False)
 
     @property
     def sock(self) -> socket.socket:
@@ -102,35 +78,43 @@ class SimLink:
 
     # -- in ------------------------------------------------------------------------------------------------
 
-    def _sender_ok(self, addr: tuple, now: float, state_timeout: float) -> bool:
+    def _sender_ok(self, addr: tuple, now: float, state_timeout: float) -> bool | None:
+        """True: the vehicle; False: a stranger; None: no vehicle latched (a listening link whose vehicle is
+        unknown or has been silent for `state_timeout` s) — the sender is latched if it sends a state."""
         link = self.link
         assert link is not None
         if link.remote is not None:
             return same_addr(addr, link.remote)
-        if self._peer is None or now - self._peer_seen > state_timeout:
-            self._peer = addr
-        if addr == self._peer:
+        if self._peer is not None and addr == self._peer:
             self._peer_seen = now
             return True
+        if self._peer is None or now - self._peer_seen > state_timeout:
+            return None
         return False
 
-    def poll(self, now: float, state_timeout: float, max_datagrams: int = 64) -> list[VehicleState]:
-        """Valid states received since the last call, oldest first; strangers, garbage and bad values are
-        refused and counted. `state_timeout` (s): how long a listening link keeps its first sender."""
+    def poll(self, now: float, state_timeout: float,
+             max_datagrams: int = 64) -> list[VehicleState | RejectedState]:
+        """States received since the last call, oldest first: valid ones as VehicleState, decoded but refused
+        ones as RejectedState (counted); strangers and garbage are dropped and counted. `state_timeout` (s):
+        how long a listening link keeps its first sender."""
         assert self.link is not None
         out = []
         for data, addr in self.link.recv(now, max_datagrams):
-            if not self._sender_ok(addr, now, state_timeout):
+            ok = self._sender_ok(addr, now, state_timeout)
+            if ok is False:
                 self.counters["sim_foreign"] += 1
                 self.events.emit(now, "Refused traffic on the sim link from a stranger", Severity.WARNING,
                                  key="sim_foreign", min_interval=5.0)
                 continue
             st = self._decode(data, now)
-            if st is not None:
-                out.append(st)
+            if st is None:
+                continue
+            if ok is None:  # the first sender of a state on a listening link is the vehicle
+                self._peer, self._peer_seen = addr, now
+            out.append(st)
         return out
 
-    def _fast_state(self, data: bytes, now: float) -> VehicleState | None | bool:
+    def _fast_state(self, data: bytes, now: float) -> VehicleState | RejectedState | bool:
         """The SITL's state datagram — exactly one unsigned ATTITUDE then one HIL_STATE_QUATERNION — parsed with
         pre-built decoders (a tenth of pymavlink's cost); False when the datagram is anything else."""
         if len(data) < 24 or data[0] != 0xFD:
@@ -146,7 +130,7 @@ class SimLink:
         av = a[2]  # (time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed)  # type: ignore[index]
         return self._validated((av[1], av[2], av[3]), (av[4], av[5], av[6]), int(h[2][0]), now)
 
-    def _decode(self, data: bytes, now: float) -> VehicleState | None:
+    def _decode(self, data: bytes, now: float) -> VehicleState | RejectedState | None:
         fast = self._fast_state(data, now)
         if fast is not False:
             return fast  # type: ignore[return-value]
@@ -171,8 +155,10 @@ class SimLink:
             return None
         return self._state(att, t_us, now)
 
-    def _state(self, m: mio.MAVLinkMessage, t_us: int | None, now: float) -> VehicleState | None:
-        """Validate an ATTITUDE (or HIL_STATE_QUATERNION) into a VehicleState; None if refused."""
+    def _state(self, m: mio.MAVLinkMessage, t_us: int | None,
+               now: float) -> VehicleState | RejectedState | None:
+        """Validate an ATTITUDE (or HIL_STATE_QUATERNION) into a VehicleState; a RejectedState when refused
+        with a known time stamp, None when not even that can be read."""
         try:
             if m.get_type() == "ATTITUDE":
                 ang = (float(m.roll), float(m.pitch), float(m.yaw))
@@ -183,7 +169,7 @@ class SimLink:
                 n = math.sqrt(sum(v * v for v in q)) if all(map(math.isfinite, q)) else math.nan
                 if not abs(n - 1.0) <= self.quat_tolerance:
                     self.counters["state_rejected"] += 1
-                    return None
+                    return None if t_us is None else RejectedState(int(t_us), now)
                 ang = quat_to_euler_scalar(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
             rates = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
         except (AttributeError, TypeError, ValueError):
@@ -192,8 +178,9 @@ class SimLink:
         return self._validated(ang, rates, int(t_us), now)
 
     def _validated(self, ang: tuple[float, float, float], rates: tuple[float, float, float], t_us: int,
-                   now: float) -> VehicleState | None:
-        """A VehicleState when angles (rad) and rates (rad/s) are finite and in range; else None, counted."""
+                   now: float) -> VehicleState | RejectedState:
+        """A VehicleState when angles (rad) and rates (rad/s) are finite and in range; else a RejectedState
+        stamped t_us (µs), counted."""
         lim_a, lim_r = _ANGLE_LIMIT, self.max_rate
         a0, a1, a2 = ang
         r0, r1, r2 = rates
@@ -203,14 +190,19 @@ class SimLink:
             self.counters["state_rejected"] += 1
             self.events.emit(now, "Vehicle state rejected (non-finite or out of range)", Severity.WARNING,
                              key="state_rejected", min_interval=2.0)
-            return None
+            return RejectedState(int(t_us), now)
         return VehicleState(t_us * 1e-6, ang, rates, now, int(t_us))
 
     # -- out -----------------------------------------------------------------------------------------------
 
     def _send(self, now: float, pkt: bytes) -> None:
-        assert self.link is not None
-        self.link.send_remote(pkt, now)
+        link = self.link
+        if link is None:  # not opened (a stop before open()): nobody to tell
+            return
+        if link.remote is not None:
+            link.send_remote(pkt, now)
+        elif self._peer is not None:  # a listening link answers the vehicle it latched, nobody else
+            link.send(pkt, now, self._peer)
         if self.tap is not None:
             self.tap(pkt)
 

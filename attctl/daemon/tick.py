@@ -1,12 +1,19 @@
-"""The flight: the newest vehicle state and setpoint, the commander's decisions carried out, and the tick.
+"""The tick: one pass from the newest inputs to exactly one actuator command and one sample.
 
-`Flight` is the part of the daemon a tick runs through (PX4's mc_att_control module
-around its AttitudeControl library): it receives the vehicle states the sim link
-decoded, asks the commander (first tick, auto-arm, setpoint loss, failsafes), runs
-`AttitudeController.update` and sends the controls back through the sim link. It also
-answers what the GCS side may ask of the vehicle (`arm`, `set_mode`, `on_setpoint`),
-always through the commander. Time comes in: `now` is the monotonic clock (s), `t` the
-control clock (sim time in lockstep).
+`Tick` is the part of the daemon a control step runs through (PX4's mc_att_control module around its
+AttitudeControl library). One pass (`step`) reads its inputs at the top — the newest `VehicleState`, the
+newest `Setpoint`, the live settings, the time — asks the commander (first tick, auto-arm, setpoint
+loss; failsafes were decided as the state arrived), runs `AttitudeController.update` (reference, law,
+eq. (4) allocation, Lyapunov certificate), sends one HIL_ACTUATOR_CONTROLS through the controls sink and
+returns one `TickSample` value. Nothing calls back into the caller: notices and log lines the pass
+produces are queued, and the daemon publishes them (`drain`) after the send, with the status when it
+changed. Between passes the GCS side asks through `arm`, `set_mode` and `on_setpoint` (decoded
+`Setpoint` values, not MAVLink messages), always through the commander.
+
+Time comes in: `now` is the monotonic clock (s), `t` the control clock (sim time in lockstep), `t_us`
+the µs stamp the command answers. Exactly one actuator message per vehicle state, failsafes included:
+in a failsafe the pass commands idle rotors instead of the law's; a refused lockstep state is still
+answered (idle, stamped with its own time) so that the vehicle keeps stepping.
 """
 
 from __future__ import annotations
@@ -14,156 +21,180 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import Protocol
 
-from attctl.control.commander import NO_CHANGE, Commander, Decision
+from attctl.control.commander import NO_CHANGE, Commander, Decision, Status
 from attctl.control.controller import AttitudeController, TickOutput
 from attctl.control.events import EventSink, InjectedFault, Result, Severity
-from attctl.control.setpoint import Setpoint, SetpointLimits, parse_setpoint
+from attctl.control.sample import TickSample
+from attctl.control.setpoint import Setpoint
+from attctl.control.vehicle import RejectedState, VehicleState, classify_step
 from attctl.core.laws import AttitudeState
 from attctl.daemon.loop import FixedRateClock, LoopStats
-from attctl.daemon.sim_link import SimLink, VehicleState, classify_step
-from attctl.gcs.links import Peer
-from attctl.gcs.params import ParamService
-from attctl.mavlink import codec as mio
+from attctl.params.table import LiveSettings
+
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
-class Flight:
-    """Flight state and the control tick (module docstring). In lockstep the state-loss timeout is
+class ControlsSink(Protocol):
+    """Where the pass's one actuator command goes (attctl.daemon.sim_link.SimLink)."""
+
+    def send_controls(self, now: float, t_us: int, controls: tuple[float, float, float, float],
+                      armed: bool) -> None: ...
+
+
+class Tick:
+    """Flight state and the control pass (module docstring). In lockstep the state-loss timeout is
     `lockstep_state_timeout` (s, monotonic: only a dead simulator trips it), in real time ATC_ST_TIMEOUT.
+    `settings()` returns the live settings (read once at the top of every pass and request)."""
 
-    The service connects `on_status(now)`, called whenever the commander changed what the vehicle reports,
-    and `on_sample(t, out)`, called after every tick (state record, telemetry); `log(line)` takes log-only lines.
-    """
-
-    def __init__(self, commander: Commander, controller: AttitudeController, params: ParamService, sim: SimLink,
-                 events: EventSink, stats: LoopStats, *, lockstep: bool, rate_hz: float,
-                 lockstep_state_timeout: float, quat_tolerance: float, max_rate: float,
-                 log: Callable[[str], None]) -> None:
+    def __init__(self, commander: Commander, controller: AttitudeController, sink: ControlsSink,
+                 stats: LoopStats, settings: Callable[[], LiveSettings], *, lockstep: bool, rate_hz: float,
+                 lockstep_state_timeout: float) -> None:
         self.commander = commander
         self.controller = controller
-        self.params = params
-        self.sim = sim
-        self.events = events
+        self.sink = sink
         self.stats = stats
+        self.settings = settings
         self.lockstep = lockstep
         self.period = 1.0 / rate_hz
         self.period_us = int(round(1e6 / rate_hz))
         self.lockstep_state_timeout = lockstep_state_timeout
-        self.quat_tolerance = quat_tolerance
-        self.max_rate = max_rate
-        self.on_status: Callable[[float], None] = lambda now: None
-        self.on_sample: Callable[[float, TickOutput], None] = lambda t, out: None
-        self.log = log
         self.counters: Counter[str] = Counter()
         self.state: VehicleState | None = None
         self.setpoint: Setpoint | None = None
         self.out = TickOutput()
         self.t_last: float | None = None
+        self.last_t_us: int | None = None  # stamp of the newest state answered, refused ones included
         self.mismatch_run = 0
         self.seq = 0
         self.fault_at_tick: int | None = None  # test-only fault hook (attctl.daemon.service)
+        self._notices: list[tuple[str, Severity]] = []
+        self._logs: list[str] = []
+        self._status_changed = False
+        #: rate-limited notices of the pass, queued for `drain`
+        self.events = EventSink(lambda text, severity: self._notices.append((text, severity)))
 
-    # -- what the rest of the daemon reads -------------------------------------------------------------
+    # -- what the daemon reads ---------------------------------------------------------------------------
 
     def state_age(self, now: float) -> float | None:
         """Age (monotonic s) of the newest vehicle state, None before the first."""
         return None if self.state is None else now - self.state.received
 
-    def state_timeout(self) -> float:
+    def state_timeout(self, live: LiveSettings | None = None) -> float:
         """Monotonic age (s) beyond which the vehicle state counts as lost."""
-        return self.lockstep_state_timeout if self.lockstep else self.params.live.state_timeout
+        if self.lockstep:
+            return self.lockstep_state_timeout
+        return (live or self.settings()).state_timeout
 
     def control_time(self) -> float:
         return self.t_last if self.t_last is not None else 0.0
 
-    def apply(self, d: Decision, now: float) -> Result:
-        """Carry out a commander decision: notices, log lines, reference restart, idle rotors, status."""
+    def status(self) -> Status:
+        """What the vehicle reports now."""
+        return self.commander.status(self.state is not None)
+
+    def drain(self) -> tuple[list[tuple[str, Severity]], list[str], Status | None]:
+        """What the passes and requests since the last call produced: notices (text, severity) to publish,
+        log lines, and the status when it changed (else None)."""
+        notices, logs = self._notices, self._logs
+        self._notices, self._logs = [], []
+        status = None
+        if self._status_changed:
+            self._status_changed = False
+            status = self.commander.status(self.state is not None, changed=True)
+        return notices, logs, status
+
+    def _apply(self, d: Decision) -> Result:
+        """A commander decision: its notices and log lines queued, the reference restarted, the status marked."""
+        if d is NO_CHANGE:
+            return d.result
         for n in d.notices:
-            self.events.notice(now, n)
-        for line in d.log:
-            self.log(line)
+            self._notices.append((n.text, n.severity))
+        self._logs.extend(d.log)
         if d.reset_reference and self.state is not None:
             self.controller.reset(self.state.angles, self.state.rates)
-        if d.idle_now:
-            self.out = self.controller.idle(self.out, self.commander.armed)
-            self.sim.send_controls(now, self._t_us(), self.out.controls, self.commander.armed)
         if d.status_changed:
-            self.on_status(now)
+            self._status_changed = True
         return d.result
-
-    def _t_us(self) -> int:
-        return self.state.t_us if self.state is not None else 0
 
     # -- what the GCS side may ask (gcs.commands.VehiclePort) ----------------------------------------------
 
     def arm(self, now: float, arm: bool, forced: bool = False) -> Result:
         refusal = self.commander.arm_refusal(self.state_age(now), self.state_timeout()) if arm else None
-        return self.apply(self.commander.arm(arm, "command", refusal, forced), now)
+        return self._apply(self.commander.arm(arm, "command", refusal, forced))
 
     def set_mode(self, now: float, mode: str, why: str) -> Result:
         sp, t = self.setpoint, self.control_time()
-        fresh = sp is not None and (t - sp.t) <= self.params.live.setpoint_timeout
-        return self.apply(self.commander.request_mode(mode, t, why, fresh), now)
+        fresh = sp is not None and (t - sp.t) <= self.settings().setpoint_timeout
+        return self._apply(self.commander.request_mode(mode, t, why, fresh))
 
-    def on_setpoint(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
-        """A SET_ATTITUDE_TARGET for us: validated, kept as the newest setpoint or refused and counted."""
-        live = self.params.live
-        limits = SetpointLimits(self.quat_tolerance, live.max_tilt, self.max_rate, live.ref_rate_limit)
-        sp, reason = parse_setpoint(m.type_mask, m.q, (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate),
-                                    m.thrust, limits, self.control_time(), getattr(m, "thrust_body", (0.0, 0.0, 0.0)))
+    def on_setpoint(self, now: float, sp: Setpoint | None, reason: str | None) -> None:
+        """A decoded SET_ATTITUDE_TARGET for us (attctl.gcs.setpoints): kept as the newest setpoint, or, when
+        `sp` is None, refused and counted with `reason`."""
         if sp is None:
             self.counters["setpoint_rejected"] += 1
             self.events.emit(now, f"Setpoint rejected: {reason}", Severity.WARNING, key="sp_rej", min_interval=1.0)
             return
         if sp.tilt_clamped:
             self.counters["setpoint_tilt_clamped"] += 1
-            self.events.emit(now, f"Setpoint tilt clamped to ATC_MAX_TILT {live.max_tilt:.2f} rad", Severity.WARNING,
-                             key="sp_tilt", min_interval=1.0)
+            self.events.emit(now, f"Setpoint tilt clamped to ATC_MAX_TILT {self.settings().max_tilt:.2f} rad",
+                             Severity.WARNING, key="sp_tilt", min_interval=1.0)
         self.setpoint = sp
         self.counters["setpoints"] += 1
 
-    # -- the control tick ---------------------------------------------------------------------------------
+    # -- the pass -----------------------------------------------------------------------------------------
 
-    def tick(self, now: float, t: float, t_us: int) -> None:
-        """One control step at control-clock time t (s); sends HIL_ACTUATOR_CONTROLS stamped t_us (µs)."""
+    def step(self, now: float, t: float, t_us: int) -> TickSample:
+        """One control pass at control-clock time t (s): sends one HIL_ACTUATOR_CONTROLS stamped t_us (µs)."""
         if self.fault_at_tick is not None and self.stats.ticks + 1 >= self.fault_at_tick:
             raise InjectedFault(f"test fault injected at tick {self.stats.ticks + 1}")
-        st, c = self.state, self.commander
+        st, sp, c, live = self.state, self.setpoint, self.commander, self.settings()
         dt = self.period if self.t_last is None else min(max(t - self.t_last, 0.0), 0.1)
         self.t_last = t
-        live = self.params.live
         self.controller.configure(live)
-        d = c.on_tick(t, st is not None)
-        if d is not NO_CHANGE:
-            self.apply(d, now)
-        sp = self.setpoint
-        d = c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout)
-        if d is not NO_CHANGE:
-            self.apply(d, now)
+        self._apply(c.on_tick(t, st is not None))
+        self._apply(c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout))
         if st is not None and c.failsafe is None:
             assert c.mode_entry_t is not None
             out = self.controller.update(t, dt, AttitudeState(st.angles, st.rates), c.effective_mode,
-                                         c.mode_entry_t, sp, c.armed)
-            self.sim.send_controls(now, t_us, out.controls, c.armed)
-            out = self.controller.certify(t, out)  # after the send: the certificate does not change the commands
+                                         c.mode_entry_t, self.setpoint, c.armed)
         else:
             out = self.controller.idle(self.out, c.armed)
-            self.sim.send_controls(now, t_us, out.controls, c.armed)
+        self.sink.send_controls(now, t_us, out.controls, c.armed)
         self.out = out
         if out.lyapunov is not None and out.lyapunov.left:
             axes = ", ".join(("roll", "pitch", "yaw")[i] for i in out.lyapunov.left)
             self.events.emit(now, f"Lyapunov: {axes} left V<={out.lyapunov.V_region:.3g}", Severity.WARNING)
         self.stats.ticks += 1
         self.seq += 1
-        self.on_sample(t, out)
+        if st is None:
+            return TickSample(t, self.seq, live.law, self.status(), _ZERO3, _ZERO3, out, None)
+        return TickSample(t, self.seq, live.law, self.status(), st.angles, st.rates, out, st.received)
 
-    def on_state(self, st: VehicleState, now: float) -> None:
-        """A valid vehicle state: in lockstep, check its time step and tick on it; in real time, keep it."""
+    def _timed(self, now: float, t: float, t_us: int) -> TickSample:
+        p0 = time.perf_counter()
+        sample = self.step(now, t, t_us)
+        self.stats.compute.add((time.perf_counter() - p0) * 1e6)
+        return sample
+
+    def on_state(self, st: VehicleState | RejectedState, now: float) -> TickSample | None:
+        """A state from the vehicle. Real time: a valid one is kept for the next deadline (None returned).
+        Lockstep: its time step is checked and a pass runs on it; a refused one raises the `state_rejected`
+        failsafe and is answered with idle rotors stamped with its own time, so the vehicle keeps stepping;
+        the next valid state clears the failsafe."""
+        if isinstance(st, RejectedState):
+            if not self.lockstep:
+                return None
+            self._apply(self.commander.set_failsafe("state_rejected"))
+            self.last_t_us = st.t_us
+            return self._timed(now, st.t_us * 1e-6, st.t_us)
         if not self.lockstep:
             self.state = st
-            return
-        prev, self.state = self.state, st
-        kind = classify_step(None if prev is None else prev.t_us, st.t_us, self.period_us)
+            return None
+        prev_us, self.state = self.last_t_us, st
+        self.last_t_us = st.t_us
+        kind = classify_step(prev_us, st.t_us, self.period_us)
         if kind == "restart":
             self.events.emit(now, "Sim time went backwards: vehicle restarted; references re-anchored",
                              Severity.NOTICE)
@@ -176,53 +207,49 @@ class Flight:
             self.mismatch_run += 1
             self.counters["step_mismatch"] += 1
             if self.mismatch_run >= 3:
-                self.apply(self.commander.set_failsafe("sim_step_mismatch"), now)
-                assert prev is not None
-                self.events.emit(now, f"Sim step {st.t_us - prev.t_us} us != control period {self.period_us} us",
+                self._apply(self.commander.set_failsafe("sim_step_mismatch"))
+                assert prev_us is not None
+                self.events.emit(now, f"Sim step {st.t_us - prev_us} us != control period {self.period_us} us",
                                  Severity.CRITICAL, key="mismatch", min_interval=5.0)
         elif kind == "ok":
             self.mismatch_run = 0
             if self.commander.failsafe == "sim_step_mismatch":
-                self.apply(self.commander.set_failsafe(None), now)
-        if self.commander.failsafe == "state_lost":
-            self.apply(self.commander.set_failsafe(None), now)
-        p0 = time.perf_counter()
-        self.tick(now, st.t, st.t_us)
-        self.stats.compute.add((time.perf_counter() - p0) * 1e6)
+                self._apply(self.commander.set_failsafe(None))
+        if self.commander.failsafe in ("state_lost", "state_rejected"):
+            self._apply(self.commander.set_failsafe(None))
+        return self._timed(now, st.t, st.t_us)
 
-    def on_deadline(self, now: float, clock: FixedRateClock) -> None:
-        """Real time: the tick due at the clock's next deadline, started at `now` (monotonic s)."""
+    def on_deadline(self, now: float, clock: FixedRateClock) -> TickSample:
+        """Real time: the pass due at the clock's next deadline, started at `now` (monotonic s)."""
         late = clock.advance(now)
         self.stats.lateness.add(max(0.0, late) * 1e6)
         self.stats.overruns = clock.overruns
         t = clock.start + clock.k * clock.period
-        self.check_state_age(now)  # clear (or raise) the state-loss failsafe before this tick
-        p0 = time.perf_counter()
-        self.tick(now, t, int(t * 1e6))
-        self.stats.compute.add((time.perf_counter() - p0) * 1e6)
+        self.check_state_age(now)  # clear (or raise) the state-loss failsafe before this pass
+        return self._timed(now, t, int(t * 1e6))
 
     def check_state_age(self, now: float) -> None:
-        """State-loss failsafe: raised when the newest state is too old, cleared (real time) when it is fresh."""
+        """State-loss failsafe: raised when the newest state is too old, cleared (real time) when it is fresh.
+        Nothing is sent here: in real time the next pass commands idle rotors; in lockstep the vehicle has
+        stopped stepping and its last state was answered already."""
         age = self.state_age(now)
         if age is None:
             return
         stale = age > self.state_timeout()
         fs = self.commander.failsafe
         if stale and fs is None:
-            self.apply(self.commander.set_failsafe("state_lost"), now)
-        elif not stale and fs == "state_lost" and not self.lockstep:
-            self.apply(self.commander.set_failsafe(None), now)
+            self._apply(self.commander.set_failsafe("state_lost"))
+        elif not stale and fs in ("state_lost", "state_rejected") and not self.lockstep:
+            self._apply(self.commander.set_failsafe(None))
 
     def stop_rotors(self, now: float, repeats: int = 1) -> None:
-        """Disarm and command zero rotor speed to the vehicle (shutdown, fatal errors). In lockstep the zero
-        command answers both the newest state we have and the one after it (we may have answered the newest
-        already, and the vehicle then waits for an answer to the next): the vehicle ignores the other."""
+        """Disarm and command zero rotor speed to the vehicle (shutdown, fatal errors: not a pass). In lockstep
+        the zero command answers both the newest state answered and the one after it (the vehicle may wait
+        for an answer to the next): the vehicle ignores the other."""
         self.commander.armed = False
-        if self.sim.link is None:
-            return
-        stamps = [self._t_us()]
-        if self.lockstep and self.state is not None:
-            stamps.append(self.state.t_us + self.period_us)
+        stamps = [self.last_t_us if self.last_t_us is not None else 0]
+        if self.lockstep and self.last_t_us is not None:
+            stamps.append(self.last_t_us + self.period_us)
         for _ in range(repeats):
             for tus in stamps:
-                self.sim.send_controls(now, tus, (0.0, 0.0, 0.0, 0.0), False)
+                self.sink.send_controls(now, tus, (0.0, 0.0, 0.0, 0.0), False)

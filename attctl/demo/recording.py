@@ -10,11 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from attctl.control.sample import FIELD
 from attctl.core.metrics import CHANNELS
 
-#: Columns read back from the daemon's state record (attctl.daemon.recorder.STATE_HEADER).
-COLUMNS = ("t", "armed", "roll", "pitch", "yaw", "ref_roll", "ref_pitch", "ref_yaw", "z1_roll", "z1_pitch",
-           "z1_yaw", "u2_cmd", "u3_cmd", "u4_cmd", "u2", "u3", "u4", "w1", "w2", "w3", "w4", "saturated")
+#: Columns read back from the daemon's state record: those of these fields of the per-tick sample's table
+#: (attctl.control.sample.FIELDS).
+COLUMNS = tuple(c for name in ("t", "armed", "attitude", "ref", "z1", "torque_cmd", "torque_applied", "rotor_speed",
+                               "saturated") for c in FIELD[name].columns)
 
 
 @dataclass

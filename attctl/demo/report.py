@@ -21,7 +21,7 @@ def record_metrics(rec: dict[str, np.ndarray], dt: float, duration: float) -> tu
     MetricsAccumulator sample by sample at their recorded times t (s since arming)."""
     acc = MetricsAccumulator(dt, duration)
     z1 = np.column_stack([rec[f"z1_{ch}"] for ch in CHANNELS])
-    u = np.column_stack([rec["u2_cmd"], rec["u3_cmd"], rec["u4_cmd"]])
+    u = np.column_stack([rec[f"torque_cmd_{ch}"] for ch in ("roll", "pitch", "yaw")])
     sat = rec["saturated"] > 0.5
     for k in range(len(rec["t"])):
         acc.update(z1[k], u[k], float(rec["t"][k]), saturated=np.asarray(sat[k]))
@@ -117,8 +117,9 @@ def _torques_figure(plt: Any, flights: Sequence[Flight]) -> Any:
     for fl in flights:
         r = fl.records[1]
         for i, (ch, col) in enumerate(zip(CHANNELS, ("u2", "u3", "u4"), strict=True)):
-            axs[i].plot(r["t"], r[f"{col}_cmd"], color=COLORS[fl.law], lw=1.2, label=f"{LAW_LABELS[fl.law]} cmd")
-            axs[i].plot(r["t"], r[col], color=COLORS[fl.law], lw=1.0, ls="--", alpha=0.8,
+            axs[i].plot(r["t"], r[f"torque_cmd_{ch}"], color=COLORS[fl.law], lw=1.2,
+                        label=f"{LAW_LABELS[fl.law]} cmd")
+            axs[i].plot(r["t"], r[f"torque_applied_{ch}"], color=COLORS[fl.law], lw=1.0, ls="--", alpha=0.8,
                         label=f"{LAW_LABELS[fl.law]} applied")
             axs[i].set_ylabel(f"{col} {ch} (N·m)")
     axs[0].legend(loc="best", fontsize=7)

@@ -16,6 +16,8 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from attctl.control.sample import state_schema
+
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 DRAFT = "https://json-schema.org/draft/2020-12/schema"
@@ -56,22 +58,7 @@ def _pct(desc: str, unit: str) -> dict:
 
 
 _STATE = {
-    "t": _num("control clock: sim time in lockstep, s since the loop started in real-time mode", "s"),
-    "seq": _int("tick counter of the daemon"),
-    "law": _str("control law (cbsc, sftbsc, nftbsc)"),
-    "armed": _bool("rotors armed"),
-    "mode": _str("effective flight mode (OFFBOARD, HOLD, TRAJECTORY)"),
-    "attitude": _vec(3, "Euler ZYX attitude [φ roll, θ pitch, ψ yaw]", "rad"),
-    "rates": _vec(3, "body rates [p, q, r]", "rad/s"),
-    "ref": _vec(3, "attitude reference ξ_d [φ, θ, ψ]", "rad"),
-    "ref_rate": _vec(3, "reference rate ξ̇_d", "rad/s"),
-    "z1": _vec(3, "tracking error z1 = ξ − ξ_d", "rad"),
-    "z2": _vec(3, "virtual-control error z2", "rad/s"),
-    "torque": _vec(3, "torques [u2, u3, u4] commanded by the law", "N·m"),
-    "torque_applied": _vec(3, "torques realised after the eq. (4) allocation and saturation", "N·m"),
-    "thrust": _num("collective thrust u1", "N"),
-    "rotor_speed": _vec(4, "rotor speed commands [Ω1..Ω4]", "rad/s"),
-    "saturated": _bool("the allocation bounded a rotor this tick"),
+    **state_schema(),  # every field of the per-tick sample's table (attctl.control.sample.FIELDS)
     "lyapunov": _obj("Lyapunov view of the laws it applies to (optional)", {
         "V": _vec(3, "V = ½ z1² + ½ z2² per axis (eq. 17)", "rad² + rad²/s², as the paper adds them"),
         "V_region": _num("largest V of the Lemma 2 convergence region", "as V"),
@@ -124,7 +111,7 @@ _CONFIG = {
 #: kind → (schema name, description, properties, required)
 KINDS: dict[str, tuple[str, str, dict, list[str]]] = {
     "state": ("attctl.State", "one control tick (every tick or decimated to telemetry.state_hz)", _STATE,
-              ["t", "seq", "attitude", "ref", "z1", "torque", "torque_applied", "rotor_speed"]),
+              ["t", "seq", "attitude", "ref", "z1", "torque_cmd", "torque_applied", "rotor_speed"]),
     "loop": ("attctl.Loop", "loop timing, 1 Hz", _LOOP, ["ticks", "lateness_us", "compute_us"]),
     "status": ("attctl.Status", "vehicle status, on change and 1 Hz", _STATUS, ["armed", "mode"]),
     "events": ("attctl.Event", "a STATUSTEXT-worthy event", _EVENTS, ["text"]),

@@ -256,6 +256,7 @@ def test_signing_forged_packet_does_not_lock_out_the_gcs(tmp_path: Path, harness
     signed commands: all accepted (pymavlink's check would have recorded the forged timestamp first)."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
+    key_file.chmod(0o600)  # a signing key must be private (exit 2 otherwise)
     m = _signed_gcs(harness, link_id=0)
     d = harness.daemon(procs.port_of(harness.udp_socket()), m, f"signing.key_file={key_file}")
     raw = harness.udp_socket()
@@ -279,6 +280,7 @@ def test_signing_replay_on_the_other_link_and_unsigned_senders(tmp_path: Path, h
     PARAM_VALUE flood, no telemetry); the tlog holds no signatures."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
+    key_file.chmod(0o600)  # a signing key must be private (exit 2 otherwise)
     tlog = tmp_path / "signed.tlog"
     m = _signed_gcs(harness, link_id=0)
     off = harness.gcs(source_system=254)  # an unsigned listener where the offboard link sends
@@ -335,6 +337,7 @@ def test_signed_gcs_connecting_70_s_after_start_sees_the_vehicle(tmp_path: Path,
     signing now accepts our packets (the old +1-per-packet timestamp was ~70 s behind: "too old")."""
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(KEY)
+    key_file.chmod(0o600)  # a signing key must be private (exit 2 otherwise)
     t0 = time.monotonic()
     m = harness.gcs()  # listens where the daemon sends, without a key for now (a GCS not yet set up)
     d = harness.daemon(procs.port_of(harness.udp_socket()), m, f"signing.key_file={key_file}")

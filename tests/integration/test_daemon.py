@@ -30,7 +30,7 @@ ARMED = 128
 def _z1_u(cols: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.array(cols["t"])
     z1 = np.stack([cols["z1_roll"], cols["z1_pitch"], cols["z1_yaw"]], axis=1)
-    u = np.stack([cols["u2_cmd"], cols["u3_cmd"], cols["u4_cmd"]], axis=1)
+    u = np.stack([cols["torque_cmd_roll"], cols["torque_cmd_pitch"], cols["torque_cmd_yaw"]], axis=1)
     return t, z1, u
 
 
@@ -39,7 +39,7 @@ def test_lockstep_trajectory_matches_offline(tmp_path: Path, harness: Harness, l
     """Daemon + SITL in lockstep flying TRAJECTORY track as the offline run does."""
     duration = 5.0
     state = tmp_path / "state.csv"
-    sitl = harness.sitl("sim.speed=max", f"sim.duration={duration}")
+    sitl = harness.sitl("sim.speed=max", f"sim.duration={duration}", "initial.preset=paper")
     d = harness.daemon(sitl, None, "mode=TRAJECTORY", "safety.auto_arm=true",
                        f"controller.law={law}", f"record.state_file={state}")
     try:
@@ -321,7 +321,7 @@ def test_bad_input_refused_loop_unaffected(tmp_path: Path, harness: Harness) -> 
         assert c.get("gcs_handler_errors", 0) == 0, c
         assert stats["ticks"] > 500
         cols = read_state(state)
-        for k in ("w1", "w2", "w3", "w4", "u2", "u3", "u4"):
+        for k in ("w1", "w2", "w3", "w4", "torque_applied_roll", "torque_applied_pitch", "torque_applied_yaw"):
             assert all(math.isfinite(v) for v in cols[k])
         assert max(abs(v) for v in cols["roll"][-100:]) < 0.05  # kept level (HOLD) throughout
         raw.close()
@@ -339,6 +339,7 @@ def test_signing(tmp_path: Path, harness: Harness) -> None:
     key = bytes(range(32))
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(key)
+    key_file.chmod(0o600)  # a signing key must be private (exit 2 otherwise)
     sitl = harness.sitl("sim.speed=1.0")
     m = harness.gcs()
     d = harness.daemon(sitl, m, f"signing.key_file={key_file}")

@@ -453,6 +453,7 @@ def test_healthcheck_signs_its_probe_when_the_daemon_signs(tmp_path: Path) -> No
     """With signing on the daemon answers signed senders only: the probe signs with the daemon's key."""
     key_file = tmp_path / "key"
     key_file.write_text("a health check passphrase")
+    key_file.chmod(0o600)  # a signing key must be private (exit 2 otherwise)
     from attctl.mavlink.signing import signing_key_from_file
 
     with procs.ChildGroup(tmp_path) as group:

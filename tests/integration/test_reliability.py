@@ -362,7 +362,7 @@ def test_fuzz_gcs_offboard_and_sim_ports_while_flying(tmp_path: Path, harness: H
         # the actuator commands: in the state record, seen by the fuzzer (a sim peer) and applied by the SITL
         cols = read_state(state)
         w = np.array([cols[k] for k in ("w1", "w2", "w3", "w4")])
-        u = np.array([cols[k] for k in ("u2", "u3", "u4")])
+        u = np.array([cols[f"torque_applied_{ax}"] for ax in ("roll", "pitch", "yaw")])
         assert np.isfinite(w).all() and np.isfinite(u).all()
         assert (w >= 0).all() and (w <= 400.0).all()
         assert all(v == 1.0 for v in cols["armed"][-1000:])

@@ -45,7 +45,7 @@ def test_boot_standby_active_critical() -> None:
     assert d.notices[0].text == "Armed (command)"
     assert c.armed and c.system_state(True) is SystemState.ACTIVE
     d = c.set_failsafe("state_lost")
-    assert d.idle_now and d.status_changed and d.notices[0].severity is Severity.CRITICAL
+    assert d.status_changed and d.notices[0].severity is Severity.CRITICAL
     assert c.system_state(True) is SystemState.CRITICAL
     assert c.set_failsafe("state_lost") == c.set_failsafe("state_lost")  # no change, no notice
     d = c.set_failsafe(None)

@@ -1,0 +1,43 @@
+"""The vehicle state as the tick receives it (pure values, no MAVLink): `VehicleState`, `RejectedState` and
+`classify_step`, what a lockstep state's time stamp means."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(slots=True)
+class VehicleState:
+    """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
+    rad/s, received (monotonic s), t_us the vehicle time stamp exactly as sent (µs), which every
+    HIL_ACTUATOR_CONTROLS answering this state must carry."""
+
+    t: float
+    angles: tuple[float, float, float]
+    rates: tuple[float, float, float]
+    received: float
+    t_us: int
+
+
+@dataclass(slots=True)
+class RejectedState:
+    """A state message from the vehicle that was refused (non-finite, out of range, not a unit quaternion):
+    its time stamp t_us (µs) as sent and when it was received (monotonic s). In lockstep it is still
+    answered — idle rotors stamped t_us — so the vehicle keeps stepping."""
+
+    t_us: int
+    received: float
+
+
+def classify_step(prev_t_us: int | None, t_us: int, period_us: int) -> str:
+    """What a lockstep state stamped t_us (µs) means after one stamped prev_t_us: 'first', 'restart' (time
+    went backwards: the vehicle restarted), 'repeat' (a resend: answer it again), 'mismatch' (the sim step is
+    not our control period) or 'ok'."""
+    if prev_t_us is None:
+        return "first"
+    dt_us = t_us - prev_t_us
+    if dt_us < 0:
+        return "restart"
+    if dt_us == 0:
+        return "repeat"
+    return "ok" if dt_us == period_us else "mismatch"

@@ -32,6 +32,25 @@ from attctl.params.table import all_params
 MAV = mio.MAV
 
 
+#: Configuration keys whose values are file paths or secrets: published as "<set>" (or null when unset).
+_PRIVATE_SUFFIXES = ("_file", "_path", "_dir", "password", "tlog", "zenoh_config")
+
+
+def redact_paths(doc: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a configuration document (attctl.config.schema.to_dict) in which every value of a key naming
+    a file, a directory or a secret (signing.key_file, telemetry.password_file, record.tlog, params.file, ...)
+    is "<set>" when set and None when not: no published document hands out where the key lives."""
+    out: dict[str, Any] = {}
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            out[k] = redact_paths(v)
+        elif k.endswith(_PRIVATE_SUFFIXES) or k == "file":
+            out[k] = None if v in (None, "") else "<set>"
+        else:
+            out[k] = v
+    return out
+
+
 class Reporter:
     """Documents, streams and records (module docstring). `telemetry`, `tlog` and `recorder` may be None."""
 
@@ -84,8 +103,10 @@ class Reporter:
         return (MAV.MAV_TYPE_QUADROTOR, self.autopilot, base, custom_mode_of(st.mode), st.system_state)
 
     def config_doc(self) -> dict:
+        """The config queryable's reply: the active configuration (file paths and secrets redacted:
+        `redact_paths`), the parameters, the law and the mode."""
         live = self.params.live
-        return {"config": to_dict(self.cfg), "params": dict(all_params(live)), "law": live.law,
+        return {"config": redact_paths(to_dict(self.cfg)), "params": dict(all_params(live)), "law": live.law,
                 "mode": self.status.mode}
 
     def status_doc(self, now: float) -> dict:

@@ -40,6 +40,7 @@ from attctl.control.commander import Commander
 from attctl.control.controller import AttitudeController
 from attctl.control.events import EventSink, InjectedFault, Severity
 from attctl.core.compiled.tick_kernel import load_kernel
+from attctl.daemon.faults import FAULT_ENV, FaultHook
 from attctl.daemon.logs import level_of, log
 from attctl.daemon.loop import FixedRateClock, LoopStats, Waiter, apply_realtime
 from attctl.daemon.recorder import StateRecorder
@@ -49,7 +50,7 @@ from attctl.daemon.sim_link import SimLink
 from attctl.daemon.tick import Tick
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
-from attctl.gcs.links import GcsLinks, LinkSpec, Peer
+from attctl.gcs.links import GcsLinks, LinkSpec
 from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
 from attctl.gcs.setpoints import setpoint_handler
@@ -62,10 +63,6 @@ from attctl.params.table import LiveSettings
 
 SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info",
                   7: "debug"}
-#: Test-only fault injection (the safe-stop tests), comma-separated: "tick:N" raises in the N-th tick,
-#: "handler:MSGTYPE" in the handler of that GCS message type; "startup-delay:S" / "shutdown-delay:S" make
-#: open() (after binding) / shutdown() (after the rotors are zeroed) take S seconds longer.
-FAULT_ENV = "ATTCTL_TEST_FAULT"
 
 
 def _signed_drag(cfg: AttctlConfig) -> bool:
@@ -142,7 +139,7 @@ class Daemon:
         self.running = True
         self.opened = False
         self.statustext_id = 0
-        self._install_fault_hook(os.environ.get(FAULT_ENV, ""))
+        self.faults = FaultHook.install(os.environ.get(FAULT_ENV, ""), self.tick, self.receiver.table)
 
     # ------------------------------------------------------------------ start-up and shutdown
     def load_kernel(self) -> None:
@@ -193,7 +190,7 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.open()
             self.reporter.recorder = self.recorder
-        self._test_delay("startup-delay")
+        self.faults.delay("startup-delay")
         self.telemetry = self.reporter.telemetry = self._open_telemetry()
         # Everything built so far lives as long as the daemon: out of the cyclic collector's sight, so that a
         # collection in flight scans only what the loop allocated since (a full one over the start-up heap
@@ -202,25 +199,7 @@ class Daemon:
         gc.freeze()
 
     def _open_telemetry(self):  # noqa: ANN202 — an attctl.telemetry.Telemetry, or None
-        tc = self.cfg.telemetry
-        if not tc.enabled:
-            return None
-        try:
-            from attctl import telemetry as tm
-        except Exception as exc:  # zenoh missing or broken: fly without it
-            log(f"warning: telemetry off: {exc}", logging.WARNING)
-            return None
-        settings = tm.TelemetrySettings(
-            enabled=True, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
-            multicast_scouting=tc.multicast_scouting, gossip=tc.gossip,
-            key_prefix=tc.key_prefix.format(sysid=self.sysid), state_hz=tc.state_hz)
-        try:
-            telemetry = tm.Telemetry(settings, log=log)
-            telemetry.set_config_provider(self.reporter.config_doc)
-            return telemetry.open()
-        except Exception as exc:
-            log(f"warning: telemetry off: {exc}", logging.WARNING)
-            return None
+        return open_telemetry(self.cfg, self.sysid, self.reporter.config_doc)
 
     def stop(self, *_args: object) -> None:
         self.running = False
@@ -229,7 +208,7 @@ class Daemon:
         """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
         self.tick.stop_rotors(self.clock(), repeats=3)
         self.notifier.stopping()
-        self._test_delay("shutdown-delay")
+        self.faults.delay("shutdown-delay")
         now = self.clock()
         rep = self.reporter
         steps: list[tuple[str, Callable[[], object]]] = [
@@ -382,29 +361,29 @@ class Daemon:
         if status is not None:
             self.reporter.status_changed(now, status)
 
-    # ------------------------------------------------------------------ test-only fault hook
-    def _install_fault_hook(self, spec: str) -> None:
-        self._delays: dict[str, float] = {}
-        for item in filter(None, spec.split(",")):
-            kind, _, arg = item.partition(":")
-            if kind == "tick" and arg.isdigit():
-                self.tick.fault_at_tick = int(arg)
-            elif kind == "handler" and arg in self.receiver.table:
-                self.receiver.table[arg] = (_faulty_handler(arg), self.receiver.table[arg][1])
-            elif kind in ("startup-delay", "shutdown-delay"):
-                self._delays[kind] = float(arg)
 
-    def _test_delay(self, kind: str) -> None:
-        if kind in self._delays:
-            log(f"test hook: {kind} {self._delays[kind]:g} s")
-            time.sleep(self._delays[kind])
-
-
-def _faulty_handler(msg_type: str) -> Callable[[float, Peer, mio.MAVLinkMessage], None]:
-    def faulty(now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
-        raise InjectedFault(f"test fault injected in the {msg_type} handler")
-
-    return faulty
+def open_telemetry(cfg: AttctlConfig, sysid: int, config_doc: Callable[[], dict]):  # noqa: ANN201
+    """The Zenoh telemetry (an attctl.telemetry.Telemetry, opened), or None when it is off or cannot start (the
+    daemon flies without it, with a warning)."""
+    tc = cfg.telemetry
+    if not tc.enabled:
+        return None
+    try:
+        from attctl import telemetry as tm
+    except Exception as exc:  # zenoh missing or broken: fly without it
+        log(f"warning: telemetry off: {exc}", logging.WARNING)
+        return None
+    settings = tm.TelemetrySettings(
+        enabled=True, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
+        multicast_scouting=tc.multicast_scouting, gossip=tc.gossip,
+        key_prefix=tc.key_prefix.format(sysid=sysid), state_hz=tc.state_hz)
+    try:
+        telemetry = tm.Telemetry(settings, log=log)
+        telemetry.set_config_provider(config_doc)
+        return telemetry.open()
+    except Exception as exc:
+        log(f"warning: telemetry off: {exc}", logging.WARNING)
+        return None
 
 
 __all__ = ["Daemon", "InjectedFault"]

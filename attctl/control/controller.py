@@ -185,11 +185,6 @@ class AttitudeController:
         filter follows the measured attitude, so arming starts without a jump."""
         if self._step is not None:
             return self._certify(t, self._update_compiled(t, dt, state, mode, mode_entry_t, setpoint, armed))
-        return self._certify(t, self._update_python(t, dt, state, mode, mode_entry_t, setpoint, armed))
-
-    def _update_python(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
-                       setpoint: Setpoint | None, armed: bool) -> TickOutput:
-        """`update` on the scalar forms of attctl.core, without the certificate."""
         ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
         u, z1, z2 = self.law.step(t, state, ref)
         if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
@@ -197,7 +192,7 @@ class AttitudeController:
             u = _ZERO3
         if not armed:
             self.reset(state.angles, state.rates)
-            return TickOutput(ref, z1, z2, u)
+            return self._certify(t, TickOutput(ref, z1, z2, u))
         w, u1, tau, sat = self.mixer.allocate(self._thrust(mode, setpoint), u)
         wm = self.w_max
         c0, c1, c2, c3 = w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm
@@ -205,7 +200,8 @@ class AttitudeController:
             self.counters["nonfinite_output"] += 1  # never emitted
             c0 = c1 = c2 = c3 = 0.0
         c = (c0, c1, c2, c3)
-        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
+        m = self.monitor
+        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat, None if m is None else m.update(t, z1, z2))
 
     def _thrust(self, mode: str, setpoint: Setpoint | None) -> float:
         """Collective thrust demand (N): the offboard setpoint's, else hover."""

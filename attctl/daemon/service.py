@@ -114,7 +114,7 @@ class Daemon:
         self.params = ParamService(live, self.gcs, self.events, log, lambda: self.tick.control_time(), store)
         self.stats = LoopStats()
         commander = Commander(cfg.mode, safety.auto_arm, safety.offboard_auto_resume)
-        self.tick = Tick(commander, controller, self.sim, self.stats, lambda: self.params.live,
+        self.tick = Tick(commander, controller, self.sim, self.stats, self.params,
                          lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
                          lockstep_state_timeout=safety.lockstep_state_timeout)
         scheduler = StreamScheduler(clock())
@@ -326,11 +326,7 @@ class Daemon:
             now = self.clock()
             if sim_fd in ready:  # answered while spinning: spin the full window next time
                 self._spin_hit = waiter.spin_hits > hits
-                for st in self.sim.poll(now, tick.state_timeout()):
-                    sample = tick.on_state(st, now)
-                    if sample is not None:
-                        rep.record(sample)
-                        self._publish(now)
+                self._on_sim(now)
             ticked = clk is not None and now >= clk.next_deadline
             if ticked:
                 rep.record(tick.on_deadline(now, clk))
@@ -350,9 +346,22 @@ class Daemon:
                 self.notifier.watchdog(now)
                 next_house = min(rep.scheduler.next_time(self.params.live.streams, now + 0.005), now + 0.005)
 
+    def _on_sim(self, now: float) -> None:
+        """The states the sim link received: one pass each (lockstep), its sample recorded, what it queued
+        published."""
+        tick, rep = self.tick, self.reporter
+        for st in self.sim.poll(now, tick.state_timeout()):
+            sample = tick.on_state(st, now)
+            if sample is not None:
+                rep.record(sample)
+                if tick.pending:
+                    self._publish(now)
+
     def _publish(self, now: float) -> None:
         """What the tick's passes and the GCS requests queued: notices (STATUSTEXT, telemetry, log), log lines,
         and the status when it changed (status telemetry and a heartbeat at once)."""
+        if not self.tick.pending:
+            return
         notices, lines, status = self.tick.drain()
         for text, severity in notices:
             self.events.emit(now, text, severity)

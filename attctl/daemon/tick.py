@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable
 from typing import Protocol
 
 from attctl.control.commander import NO_CHANGE, Commander, Decision, Status
@@ -34,6 +33,13 @@ from attctl.daemon.loop import FixedRateClock, LoopStats
 from attctl.params.table import LiveSettings
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_new = tuple.__new__
+
+
+class SettingsSource(Protocol):
+    """Where the live settings are read from (attctl.gcs.params.ParamService: `live`, replaced on every change)."""
+
+    live: LiveSettings
 
 
 class ControlsSink(Protocol):
@@ -46,16 +52,16 @@ class ControlsSink(Protocol):
 class Tick:
     """Flight state and the control pass (module docstring). In lockstep the state-loss timeout is
     `lockstep_state_timeout` (s, monotonic: only a dead simulator trips it), in real time ATC_ST_TIMEOUT.
-    `settings()` returns the live settings (read once at the top of every pass and request)."""
+    `source.live` is the live settings (read once at the top of every pass and request)."""
 
     def __init__(self, commander: Commander, controller: AttitudeController, sink: ControlsSink,
-                 stats: LoopStats, settings: Callable[[], LiveSettings], *, lockstep: bool, rate_hz: float,
+                 stats: LoopStats, source: SettingsSource, *, lockstep: bool, rate_hz: float,
                  lockstep_state_timeout: float) -> None:
         self.commander = commander
         self.controller = controller
         self.sink = sink
         self.stats = stats
-        self.settings = settings
+        self.source = source
         self.lockstep = lockstep
         self.period = 1.0 / rate_hz
         self.period_us = int(round(1e6 / rate_hz))
@@ -72,8 +78,15 @@ class Tick:
         self._notices: list[tuple[str, Severity]] = []
         self._logs: list[str] = []
         self._status_changed = False
+        #: something is queued for `drain` (the daemon asks only then)
+        self.pending = False
+        self._status: Status | None = None  # what `status()` returns until a decision changes it
         #: rate-limited notices of the pass, queued for `drain`
-        self.events = EventSink(lambda text, severity: self._notices.append((text, severity)))
+        self.events = EventSink(self._queue)
+
+    def _queue(self, text: str, severity: Severity) -> None:
+        self._notices.append((text, severity))
+        self.pending = True
 
     # -- what the daemon reads ---------------------------------------------------------------------------
 
@@ -85,20 +98,24 @@ class Tick:
         """Monotonic age (s) beyond which the vehicle state counts as lost."""
         if self.lockstep:
             return self.lockstep_state_timeout
-        return (live or self.settings()).state_timeout
+        return (live or self.source.live).state_timeout
 
     def control_time(self) -> float:
         return self.t_last if self.t_last is not None else 0.0
 
     def status(self) -> Status:
-        """What the vehicle reports now."""
-        return self.commander.status(self.state is not None)
+        """What the vehicle reports now (kept between the decisions that change it)."""
+        st = self._status
+        if st is None:
+            st = self._status = self.commander.status(self.state is not None)
+        return st
 
     def drain(self) -> tuple[list[tuple[str, Severity]], list[str], Status | None]:
         """What the passes and requests since the last call produced: notices (text, severity) to publish,
         log lines, and the status when it changed (else None)."""
         notices, logs = self._notices, self._logs
         self._notices, self._logs = [], []
+        self.pending = False
         status = None
         if self._status_changed:
             self._status_changed = False
@@ -109,6 +126,7 @@ class Tick:
         """A commander decision: its notices and log lines queued, the reference restarted, the status marked."""
         if d is NO_CHANGE:
             return d.result
+        self._status = None
         for n in d.notices:
             self._notices.append((n.text, n.severity))
         self._logs.extend(d.log)
@@ -116,6 +134,7 @@ class Tick:
             self.controller.reset(self.state.angles, self.state.rates)
         if d.status_changed:
             self._status_changed = True
+        self.pending = True
         return d.result
 
     # -- what the GCS side may ask (gcs.commands.VehiclePort) ----------------------------------------------
@@ -126,7 +145,7 @@ class Tick:
 
     def set_mode(self, now: float, mode: str, why: str) -> Result:
         sp, t = self.setpoint, self.control_time()
-        fresh = sp is not None and (t - sp.t) <= self.settings().setpoint_timeout
+        fresh = sp is not None and (t - sp.t) <= self.source.live.setpoint_timeout
         return self._apply(self.commander.request_mode(mode, t, why, fresh))
 
     def on_setpoint(self, now: float, sp: Setpoint | None, reason: str | None) -> None:
@@ -138,7 +157,7 @@ class Tick:
             return
         if sp.tilt_clamped:
             self.counters["setpoint_tilt_clamped"] += 1
-            self.events.emit(now, f"Setpoint tilt clamped to ATC_MAX_TILT {self.settings().max_tilt:.2f} rad",
+            self.events.emit(now, f"Setpoint tilt clamped to ATC_MAX_TILT {self.source.live.max_tilt:.2f} rad",
                              Severity.WARNING, key="sp_tilt", min_interval=1.0)
         self.setpoint = sp
         self.counters["setpoints"] += 1
@@ -149,12 +168,16 @@ class Tick:
         """One control pass at control-clock time t (s): sends one HIL_ACTUATOR_CONTROLS stamped t_us (µs)."""
         if self.fault_at_tick is not None and self.stats.ticks + 1 >= self.fault_at_tick:
             raise InjectedFault(f"test fault injected at tick {self.stats.ticks + 1}")
-        st, sp, c, live = self.state, self.setpoint, self.commander, self.settings()
+        st, sp, c, live = self.state, self.setpoint, self.commander, self.source.live
         dt = self.period if self.t_last is None else min(max(t - self.t_last, 0.0), 0.1)
         self.t_last = t
         self.controller.configure(live)
-        self._apply(c.on_tick(t, st is not None))
-        self._apply(c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout))
+        d = c.on_tick(t, st is not None)
+        if d is not NO_CHANGE:
+            self._apply(d)
+        d = c.check_setpoint(t, None if sp is None else sp.t, live.setpoint_timeout)
+        if d is not NO_CHANGE:
+            self._apply(d)
         if st is not None and c.failsafe is None:
             assert c.mode_entry_t is not None
             out = self.controller.update(t, dt, AttitudeState(st.angles, st.rates), c.effective_mode,
@@ -168,11 +191,14 @@ class Tick:
             self.events.emit(now, f"Lyapunov: {axes} left V<={out.lyapunov.V_region:.3g}", Severity.WARNING)
         self.stats.ticks += 1
         self.seq += 1
+        status = self._status if self._status is not None else self.status()
+        # tuple.__new__: the sample without NamedTuple's Python-level __new__ (one call less per tick)
         if st is None:
-            return TickSample(t, self.seq, live.law, self.status(), _ZERO3, _ZERO3, out, None)
-        return TickSample(t, self.seq, live.law, self.status(), st.angles, st.rates, out, st.received)
+            return _new(TickSample, (t, self.seq, live.law, status, _ZERO3, _ZERO3, out, None))
+        return _new(TickSample, (t, self.seq, live.law, status, st.angles, st.rates, out, st.received))
 
     def _timed(self, now: float, t: float, t_us: int) -> TickSample:
+        """`step`, its compute time (µs) into the loop statistics."""
         p0 = time.perf_counter()
         sample = self.step(now, t, t_us)
         self.stats.compute.add((time.perf_counter() - p0) * 1e6)
@@ -189,6 +215,8 @@ class Tick:
             self._apply(self.commander.set_failsafe("state_rejected"))
             self.last_t_us = st.t_us
             return self._timed(now, st.t_us * 1e-6, st.t_us)
+        if self.state is None:
+            self._status = None  # BOOT → STANDBY / ACTIVE
         if not self.lockstep:
             self.state = st
             return None
@@ -217,7 +245,10 @@ class Tick:
                 self._apply(self.commander.set_failsafe(None))
         if self.commander.failsafe in ("state_lost", "state_rejected"):
             self._apply(self.commander.set_failsafe(None))
-        return self._timed(now, st.t, st.t_us)
+        p0 = time.perf_counter()
+        sample = self.step(now, st.t, st.t_us)
+        self.stats.compute.add((time.perf_counter() - p0) * 1e6)
+        return sample
 
     def on_deadline(self, now: float, clock: FixedRateClock) -> TickSample:
         """Real time: the pass due at the clock's next deadline, started at `now` (monotonic s)."""
@@ -247,6 +278,7 @@ class Tick:
         the zero command answers both the newest state answered and the one after it (the vehicle may wait
         for an answer to the next): the vehicle ignores the other."""
         self.commander.armed = False
+        self._status = None
         stamps = [self.last_t_us if self.last_t_us is not None else 0]
         if self.lockstep and self.last_t_us is not None:
             stamps.append(self.last_t_us + self.period_us)

@@ -36,12 +36,19 @@ class Sink:
         return Counter(t for t, _, _ in self.sent)
 
 
+class Settings:
+    """The live settings as the parameter service holds them (`live`)."""
+
+    def __init__(self, live: LiveSettings) -> None:
+        self.live = live
+
+
 def _tick(*sets: str, lockstep: bool = True, mode: str = "HOLD", auto_arm: bool = True) -> tuple[Tick, Sink]:
     cfg = load_config(AttctlConfig, None, list(sets))
     live = LiveSettings.from_config(cfg)
     ctl = AttitudeController(cfg.airframe.model(), live, idle_rotor_speed=100.0)
     sink = Sink()
-    tick = Tick(Commander(mode, auto_arm=auto_arm), ctl, sink, LoopStats(), lambda: live, lockstep=lockstep,
+    tick = Tick(Commander(mode, auto_arm=auto_arm), ctl, sink, LoopStats(), Settings(live), lockstep=lockstep,
                 rate_hz=1000.0, lockstep_state_timeout=0.5)
     return tick, sink
 

@@ -19,6 +19,10 @@ sim:
   heartbeat_hz: 1.0        # HEARTBEAT rate, wall Hz (0 = off)
   status_period: 10.0      # status line with the counters on stderr every this many wall s (0 = off)
   duration: 0.0            # exit 0 when sim time reaches this, s (0 = run until SIGINT/SIGTERM)
+  client: null             # serve only this sender, HOST:PORT on loopback; null: the first sender of a valid
+                           # HEARTBEAT or HIL_ACTUATOR_CONTROLS (signed, with signing on) is served, nobody else
+  client_timeout: 3.0      # wall s: a client silent this long gives way to the next valid sender (one whose
+                           # socket closed gives way at once); others' datagrams are counted (foreign), ignored
 
 # The controller's airframe section (attctl.config.sections.AirframeConfig, same keys and defaults as
 # configs/default.yaml), so that the plant flies the parameters the controller assumes.
@@ -50,15 +54,10 @@ plant:
 rotor:
   time_constant: 0.0       # command → rotor speed first-order lag, s (0 = ideal rotors)
 
-initial:                   # the paper's x(0) (sitl.plant.PAPER_X0)
-  attitude:                # [φ, θ, ψ], rad
-  - 0.39
-  - 0.25
-  - 0.3
-  rates:                   # [p, q, r], rad/s
-  - 0.48
-  - 1.0
-  - 0.1
+initial:
+  preset: rest             # rest: zero angles and rates | paper: the paper's x(0) (sitl.plant.PAPER_X0; attctl demo)
+  attitude: null           # [φ, θ, ψ], rad, replacing the preset's; null: the preset's
+  rates: null              # [p, q, r], rad/s, replacing the preset's; null: the preset's
   rotor_speed: 0.0         # initial speed of every rotor, rad/s
 
 faults:
@@ -93,3 +92,8 @@ truth:
   zenoh_hz: 50.0           # publication rate, Hz of sim time
   zenoh_connect:           # Zenoh endpoints to connect to (the daemon listens on 7447 by default)
   - tcp/127.0.0.1:7447
+
+signing:                   # MAVLink 2 signing of the sim link (as the daemon's signing section)
+  key_file: null           # 32-byte key (raw, 64 hex digits or a passphrase), mode 600; with it we sign what we
+                           # send and take only validly signed controls and heartbeats; null: off
+  link_id: 0               # our signing link id

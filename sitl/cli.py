@@ -1,7 +1,7 @@
 """`attctl sitl` / `python -m sitl`: the command line of the plant emulator (sitl.server).
 
-Exit 0 on SIGINT/SIGTERM (counters printed), 2 on a config error or a port in use, 1 on a runtime failure;
-SIGUSR1 prints the counters.
+Exit 0 on SIGINT/SIGTERM (counters printed), 2 on a config error (an unusable `signing.key_file`
+included) or a port in use, 1 on a runtime failure; SIGUSR1 prints the counters.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 
 from attctl.config.schema import ConfigError
 from attctl.mavlink.udp import LinkError
-from sitl.config import load_sitl_config
+from sitl.config import SitlConfig, load_sitl_config
 from sitl.server import SitlServer
 
 
@@ -30,6 +30,19 @@ def _parser() -> argparse.ArgumentParser:
                         "`attctl run --instance N`); --set still overrides")
     p.add_argument("--print-config", action="store_true", help="print the effective config as YAML and exit")
     return p
+
+
+def _open_server(cfg: SitlConfig) -> SitlServer | int:
+    """The server (key read, port bound, truth record open), or exit code 2 after saying what is wrong."""
+    try:
+        return SitlServer(cfg)
+    except ConfigError as exc:  # e.g. an unusable signing.key_file
+        print(f"attctl sitl: config error: {exc}", file=sys.stderr)
+    except LinkError as exc:
+        print(f"attctl sitl: {exc} (sim.host/sim.port; is another SITL running?)", file=sys.stderr)
+    except OSError as exc:
+        print(f"attctl sitl: cannot open {cfg.truth.file or 'the link'}: {exc}", file=sys.stderr)
+    return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -64,14 +77,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, _stop), (signal.SIGTERM, _stop),
                                                 (signal.SIGUSR1, _usr1))}
     try:
-        try:
-            server = SitlServer(cfg)
-        except LinkError as exc:
-            print(f"attctl sitl: {exc} (sim.host/sim.port; is another SITL running?)", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            print(f"attctl sitl: cannot open {cfg.truth.file or 'the link'}: {exc}", file=sys.stderr)
-            return 2
+        server = _open_server(cfg)
+        if isinstance(server, int):
+            return server
         holder["server"] = server
         server.stop = holder["stop"]
         return server.run()

@@ -4,7 +4,9 @@ everything through attctl.mavlink.codec.
 It speaks the sim link of sitl/server.py: HEARTBEAT to become the SITL's client,
 one state datagram (ATTITUDE + HIL_STATE_QUATERNION) per sim step in, one
 HIL_ACTUATOR_CONTROLS (controls[0..3] = Ω_i/Ω_max, the armed flag in `mode`, the
-lockstep flag in `flags`) per state out.
+lockstep flag in `flags`) per state out. With a signing `key` (the SITL's `signing.key_file`)
+everything it sends is signed and only validly signed states are taken (others are counted in
+`refused`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec
+from attctl.mavlink.signing import SigningState
 from attctl.mavlink.udp import UdpLink
 
 _ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
@@ -36,15 +39,18 @@ class SimClient:
     """Talks to a SITL on 127.0.0.1:`port`: heartbeat, receive states, send actuator controls.
 
     `fast=True` parses the state datagram with the pre-built decoders (the
-    benchmark); `fast=False` decodes with MavCodec (pymavlink underneath).
+    benchmark; unsigned only); `fast=False` decodes with MavCodec (pymavlink underneath).
+    `key` (32 bytes) signs what we send (link id `link_id`) and refuses unsigned or wrongly
+    signed states; `local_port` is the UDP port we send from (0: OS-chosen; `local_address`).
     """
 
     def __init__(self, port: int, host: str = "127.0.0.1", sysid: int = 255, compid: int = 190,
-                 fast: bool = False) -> None:
-        self.link = UdpLink(f"udpout:{host}:{port}", name="sim-client")
+                 fast: bool = False, key: bytes | None = None, link_id: int = 1, local_port: int = 0) -> None:
+        self.link = UdpLink(f"udpout:{host}:{port}", local_port=local_port, name="sim-client")
         self.sock = self.link.sock
         self.remote = (host, port)
-        self.codec = MavCodec(sysid, compid)
+        self.signing = SigningState(key) if key is not None else None
+        self.codec = MavCodec(sysid, compid, signing=self.signing, link_id=link_id)
         self.enc = FastEncoder(sysid, compid)
         self._pack_act = self.enc.packer("hil_actuator_controls")
         self._pack_hb = self.enc.packer("heartbeat")
@@ -54,26 +60,39 @@ class SimClient:
         self._timeout: float | None = None
         self.heartbeats = 0
         self.other = 0
+        self.refused = 0
+
+    @property
+    def local_address(self) -> tuple:
+        """(host, port) we send from: the address the SITL sees."""
+        return tuple(self.link.local_address)
 
     def send_raw(self, data: bytes) -> None:
         """Send one datagram to the SITL as is."""
         self.sock.sendto(data, self.remote)
 
     def heartbeat(self) -> None:
-        """A GCS HEARTBEAT: makes us the SITL's client (in lockstep it answers with the current state)."""
-        self.send_raw(self._pack_hb(0, MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 3))
+        """A GCS HEARTBEAT: makes us the SITL's client when it has none (in lockstep it answers with the
+        current state)."""
+        if self.signing is not None:
+            self.send_raw(self.codec.encode("heartbeat", MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        else:
+            self.send_raw(self._pack_hb(0, MAV.MAV_TYPE_GCS, MAV.MAV_AUTOPILOT_INVALID, 0, 0, 3))
 
     def send_controls(self, t_us: int, controls: Sequence[float], armed: bool = True,
                       lockstep: bool = True) -> None:
         """HIL_ACTUATOR_CONTROLS answering the state of sim time `t_us` (µs); `controls` are
         Ω_i/Ω_max ∈ [0, 1] for rotors 1–4 (padded with 0 to 16)."""
-        c = list(controls)[:16]
+        c = [float(v) for v in list(controls)[:16]]
         c += [0.0] * (16 - len(c))
-        self.send_raw(self._pack_act(int(t_us), _LOCKSTEP if lockstep else 0, *c,
-                                     _ARMED if armed else 0))
+        flags, mode = _LOCKSTEP if lockstep else 0, _ARMED if armed else 0
+        if self.signing is not None:
+            self.send_raw(self.codec.encode("hil_actuator_controls", int(t_us), c, mode, flags))
+        else:
+            self.send_raw(self._pack_act(int(t_us), flags, *c, mode))
 
     def _parse(self, data: bytes) -> SimState | None:
-        if self.fast and len(data) > 12 and data[0] == 0xFD:
+        if self.fast and self.signing is None and len(data) > 12 and data[0] == 0xFD:
             n1 = data[1] + 12
             a, h = self._att.parse(data[:n1]), self._hsq.parse(data[n1:])
             if a is not None and h is not None:
@@ -82,6 +101,9 @@ class SimClient:
                                 (hv[1], hv[2], hv[3], hv[4]), (hv[5], hv[6], hv[7]))
         att = hsq = None
         for m in self.codec.decode(data):
+            if self.signing is not None and self.codec.signature_state(m) != "signed":
+                self.refused += 1
+                continue
             typ = m.get_type()
             if typ == "ATTITUDE":
                 att = m

@@ -9,6 +9,11 @@ The `airframe` section is the controller's `attctl.config.sections.AirframeConfi
 (same keys, same defaults), so by default the plant flies exactly the
 parameters the controller assumes; `faults.mismatch` scales them on purpose.
 
+The initial state is at rest (zero angles and rates) unless `initial.preset: paper` (the paper's
+x(0), section IV: `attctl demo` asks for it) or explicit `initial.attitude` / `initial.rates` say
+otherwise. `sim.client` / `sim.client_timeout` choose whom the server serves and `signing.*` its
+MAVLink 2 signing (sitl/server.py).
+
 Units: rad, rad/s, N·m, kg·m², s, Hz; frames body FRD w.r.t. NED.
 """
 
@@ -22,9 +27,10 @@ from attctl.config.schema import ConfigError, field_, load_config
 from attctl.config.sections import AirframeConfig
 from sitl.plant import PAPER_X0
 
-__all__ = ["SitlConfig", "ConfigError", "load_sitl_config", "parse_speed"]
+__all__ = ["SitlConfig", "ConfigError", "load_sitl_config", "parse_client", "parse_speed"]
 
 _X0 = tuple(float(v) for v in PAPER_X0)
+_LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
 def parse_speed(text: str) -> float:
@@ -46,8 +52,29 @@ def _check_speed(v: str) -> None:
 
 
 def _check_host(v: str) -> None:
-    if v not in ("127.0.0.1", "localhost", "::1"):
+    if v not in _LOOPBACK:
         raise ValueError(f"{v!r}: the SITL listens on loopback only (127.0.0.1, localhost or ::1)")
+
+
+def parse_client(text: str) -> tuple[str, int]:
+    """`sim.client` → (host, port): `HOST:PORT` or `[::1]:PORT`, HOST on loopback (localhost → 127.0.0.1)."""
+    s = str(text).strip()
+    host, sep, port_s = s.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not sep or host not in _LOOPBACK:
+        raise ValueError(f"{text!r}: expected HOST:PORT with HOST 127.0.0.1, localhost or [::1]")
+    try:
+        port = int(port_s)
+    except ValueError as exc:
+        raise ValueError(f"{text!r}: port {port_s!r} is not a number") from exc
+    if not 0 < port < 65536:
+        raise ValueError(f"{text!r}: port {port} out of range 1..65535")
+    return ("127.0.0.1" if host == "localhost" else host), port
+
+
+def _check_client(v: str | None) -> None:
+    if v is not None:
+        parse_client(v)
 
 
 def _check_truth_file(v: str | None) -> None:
@@ -75,6 +102,10 @@ class SimConfig:
     heartbeat_hz: float = field_(1.0, lo=0.0, hi=50.0, doc="HEARTBEAT rate, wall Hz (0 = off)")
     status_period: float = field_(10.0, lo=0.0, hi=3600.0, doc="status line period, wall s (0 = off)")
     duration: float = field_(0.0, lo=0.0, hi=1e7, doc="stop (exit 0) at this sim time, s; 0 = never")
+    client: str | None = field_(None, check=_check_client,
+                                doc="serve only this sender, HOST:PORT on loopback; null = the first valid sender")
+    client_timeout: float = field_(3.0, lo=0.1, hi=3600.0,
+                                   doc="a client silent this long (wall s) gives way to the next valid sender")
 
     def validate(self) -> None:
         us = self.dt * 1e6
@@ -110,13 +141,34 @@ class RotorConfig:
     time_constant: float = field_(0.0, lo=0.0, hi=10.0, doc="command → speed first-order lag, s (0 = ideal)")
 
 
+#: The initial [φ, θ, ψ, p, q, r] of each `initial.preset`.
+INITIAL_PRESETS: dict[str, tuple[float, ...]] = {"rest": (0.0,) * 6, "paper": _X0}
+
+
 @dataclass(frozen=True)
 class InitialConfig:
-    """Initial state: the paper's x(0) by default."""
+    """Initial state: `preset` (rest by default: zero angles and rates; paper: the paper's x(0)),
+    its attitude or rates replaced by `attitude` / `rates` when they are given."""
 
-    attitude: tuple[float, float, float] = field_(_X0[:3], lo=-10.0, hi=10.0, doc="[φ, θ, ψ] rad")
-    rates: tuple[float, float, float] = field_(_X0[3:], lo=-100.0, hi=100.0, doc="[p, q, r] rad/s")
+    preset: str = field_("rest", choices=tuple(INITIAL_PRESETS),
+                         doc="rest: zero angles and rates | paper: the paper's x(0) (section IV)")
+    attitude: tuple[float, float, float] | None = field_(None, lo=-10.0, hi=10.0,
+                                                        doc="[φ, θ, ψ] rad; null = the preset's")
+    rates: tuple[float, float, float] | None = field_(None, lo=-100.0, hi=100.0,
+                                                     doc="[p, q, r] rad/s; null = the preset's")
     rotor_speed: float = field_(0.0, lo=0.0, hi=1e5, doc="initial speed of every rotor, rad/s")
+
+    @property
+    def angles0(self) -> tuple[float, float, float]:
+        """The initial [φ, θ, ψ], rad."""
+        a = INITIAL_PRESETS[self.preset][:3] if self.attitude is None else self.attitude
+        return (float(a[0]), float(a[1]), float(a[2]))
+
+    @property
+    def rates0(self) -> tuple[float, float, float]:
+        """The initial [p, q, r], rad/s."""
+        r = INITIAL_PRESETS[self.preset][3:] if self.rates is None else self.rates
+        return (float(r[0]), float(r[1]), float(r[2]))
 
 
 @dataclass(frozen=True)
@@ -184,6 +236,16 @@ class TruthConfig:
 
 
 @dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing of the sim link (the daemon's `signing` keys): with a key, everything we send is
+    signed and only validly signed controls and heartbeats are taken."""
+
+    key_file: str | None = field_(None, doc="file holding the 32-byte key (raw, hex or passphrase), readable by "
+                                            "its owner only; null = signing off")
+    link_id: int = field_(0, lo=0, hi=255, doc="signing link id of what we send")
+
+
+@dataclass(frozen=True)
 class SitlConfig:
     """The SITL's whole configuration (configs/sitl.yaml)."""
 
@@ -194,6 +256,7 @@ class SitlConfig:
     initial: InitialConfig = field_(InitialConfig())
     faults: FaultsConfig = field_(FaultsConfig())
     truth: TruthConfig = field_(TruthConfig())
+    signing: SigningConfig = field_(SigningConfig())
 
 
 def load_sitl_config(path: str | Path | None = None, sets: tuple[str, ...] | list[str] = ()) -> SitlConfig:

@@ -17,6 +17,9 @@ step from `start`, sinusoid from `start`); inertia/drag mismatch; a weakened or
 failed rotor from a given time. (Packet loss per direction is the server's:
 sitl/server.py.)
 
+The initial state is `initial`'s (sitl/config.py): at rest unless a preset or values say
+otherwise.
+
 The truth row of a step (`step(record=True)`) has the columns of
 `sitl.truth.TRUTH_COLUMNS`.
 """
@@ -77,11 +80,11 @@ class Vehicle:
             self.params: Any = PaperPlantParams(inertia, drag, af.rotor_inertia, af.residual_rotor_speed,
                                                 signed)
             self.stepper: Any = ScalarPaperStepper(self.params)
-            self.x = [float(v) for v in (*ini.attitude, *ini.rates)]
+            self.x = [*ini.angles0, *ini.rates0]
         else:
             self.params = RigidBodyParams(inertia, drag, af.rotor_inertia, af.residual_rotor_speed, signed)
             self.stepper = ScalarRigidBodyStepper(self.params)
-            self.x = [*euler_to_quat_scalar(*ini.attitude), *(float(v) for v in ini.rates)]
+            self.x = [*euler_to_quat_scalar(*ini.angles0), *ini.rates0]
         self.residual_from_rotors = cfg.plant.residual == "rotors"
         self.omega_r_const = float(af.residual_rotor_speed)
         # Rotors and eq. (4) forward.

@@ -120,9 +120,11 @@ def _suffix(args: argparse.Namespace, law: str, sysid: int) -> str:
 
 
 def sitl_child(args: argparse.Namespace, law: str, sysid: int, out: Path) -> procs.Child:
-    """`attctl sitl` of vehicle `sysid` on an OS-chosen port, stepping at the control period."""
+    """`attctl sitl` of vehicle `sysid` on an OS-chosen port, stepping at the control period, from the paper's
+    initial state (section IV: the trajectories the demo flies start there; the SITL's own default is at rest)."""
     sets: list[tuple[str, object]] = [("sim.port", 0), ("sim.sysid", sysid), ("sim.status_period", 0),
-                                      ("sim.dt", repr(1.0 / args.rate_hz))]  # = the control period
+                                      ("sim.dt", repr(1.0 / args.rate_hz)),  # = the control period
+                                      ("initial.preset", "paper")]
     if args.realtime:
         sets += [("sim.mode", "realtime"), ("sim.speed", "1.0")]
     else:

@@ -178,10 +178,10 @@ def test_state_message_contents_and_heartbeat() -> None:
         c, st = connect(s.port)
         try:
             assert st.t_us == 0 and st.time_boot_ms == 0
-            np.testing.assert_allclose(st.attitude, PAPER_X0[:3], atol=1e-7)
-            np.testing.assert_allclose(st.rates, PAPER_X0[3:], atol=1e-7)
+            # the default initial state is at rest (initial.preset: rest)
+            assert st.attitude == (0.0, 0.0, 0.0) and st.rates == (0.0, 0.0, 0.0)
             assert st.hsq_rates == st.rates
-            assert sum(v * v for v in st.quaternion) == pytest.approx(1.0, abs=1e-6)
+            assert st.quaternion == (1.0, 0.0, 0.0, 0.0)
             # A HEARTBEAT from the SITL: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC, ids 1/51.
             codec = MavCodec(255, 190)
             c.sock.settimeout(2.0)
@@ -311,7 +311,7 @@ def test_paper_model_over_udp_equals_offline_plant(residual: str) -> None:
     rng = np.random.default_rng(11)
     n = 400
     cmds = (rng.integers(256, 768, size=(n, 4)) / 1024.0).astype(np.float32).astype(float)  # float32-exact
-    with sitl(f"plant.residual={residual}") as s:
+    with sitl(f"plant.residual={residual}", "initial.preset=paper") as s:  # from the paper's x(0)
         states = fly(s.port, n, lambda k, st: cmds[k])
     cfg = SitlConfig()
     af = cfg.airframe

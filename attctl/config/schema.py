@@ -11,6 +11,14 @@ wheel and the Docker image alike.
 
 No attctl section lives here: the daemon's is attctl.config.sections, the plant's sitl/config.py, the
 Monte Carlo study's sitl/montecarlo/config.py.
+
+Hostile files: every YAML document attctl reads (the daemon's, the plant's and the Monte Carlo config,
+`--set` values, the parameter file of attctl.params.store) goes through `yaml_load`, which refuses
+anchors and aliases (`&name`, `*name`: an alias bomb of a few hundred bytes expands to billions of
+nodes) and nesting deeper than `MAX_YAML_DEPTH`, naming the line; `read_yaml_text` reads at most
+`MAX_YAML_BYTES`. Error messages quote values through `short_repr` (at most `MAX_VALUE_REPR`
+characters, computed without building the whole repr) and a `ConfigError` message is clipped to
+`MAX_MESSAGE` characters.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ import dataclasses
 import math
 import os
 import re
+import reprlib
 import types
 import typing
 from collections.abc import Callable, Iterable
@@ -34,9 +43,46 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
+#: Longest quotation of a value in an error message (characters).
+MAX_VALUE_REPR = 200
+#: Longest `ConfigError` message (characters); longer ones are clipped.
+MAX_MESSAGE = 2000
+#: Largest YAML file read (bytes): attctl's files are a few kB; parsing 256 KiB of the worst kind (one
+#: long flow list) took PyYAML 9-16 s and ~130 MB on a loaded 2-core machine: the bound keeps a hostile
+#: file's cost bounded too.
+MAX_YAML_BYTES = 256 * 1024
+#: Deepest nesting of YAML collections (attctl's files nest four levels at most).
+MAX_YAML_DEPTH = 32
+
+
+def clip(text: str, limit: int = MAX_VALUE_REPR) -> str:
+    """`text` cut to at most `limit` characters (the cut marked with '…')."""
+    return text if len(text) <= limit else text[:max(0, limit - 1)] + "…"
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxtuple = _REPR.maxlist = _REPR.maxarray = _REPR.maxset = _REPR.maxfrozenset = _REPR.maxdeque = 8
+_REPR.maxdict = 6
+_REPR.maxstring = _REPR.maxother = MAX_VALUE_REPR
+_REPR.maxlong = 60
+
+
+def short_repr(value: Any, limit: int = MAX_VALUE_REPR) -> str:
+    """A repr() of `value` of at most `limit` characters, for error messages: nested collections are
+    abbreviated (reprlib: 3 levels, 8 items each) so the cost is bounded whatever the value's size."""
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # noqa: BLE001 — a value whose repr fails is still reported
+        text = f"<{type(value).__name__}>"
+    return clip(text, limit)
+
 
 class ConfigError(ValueError):
-    """A configuration problem; the message names the offending key."""
+    """A configuration problem; the message names the offending key (clipped to `MAX_MESSAGE` characters)."""
+
+    def __init__(self, message: object = "", *args: object) -> None:
+        super().__init__(clip(str(message), MAX_MESSAGE), *args)
 
 
 def field_(
@@ -69,7 +115,7 @@ def _type_name(tp: Any) -> str:
 
 def _as_bool(value: Any, key: str) -> bool:
     if not isinstance(value, bool):
-        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        raise ConfigError(f"{key}: expected true or false, got {short_repr(value)}")
     return value
 
 
@@ -77,15 +123,15 @@ def _as_int(value: Any, key: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         if isinstance(value, float) and value.is_integer():
             return int(value)
-        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        raise ConfigError(f"{key}: expected an integer, got {short_repr(value)}")
     return value
 
 
 def _as_float(value: Any, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{key}: expected a number, got {value!r}")
+        raise ConfigError(f"{key}: expected a number, got {short_repr(value)}")
     if not math.isfinite(float(value)):
-        raise ConfigError(f"{key}: must be finite, got {value!r}")
+        raise ConfigError(f"{key}: must be finite, got {short_repr(value)}")
     return float(value)
 
 
@@ -93,7 +139,7 @@ def _as_str(value: Any, key: str) -> str:
     if isinstance(value, int | float) and not isinstance(value, bool):
         return str(value)
     if not isinstance(value, str):
-        raise ConfigError(f"{key}: expected a string, got {value!r}")
+        raise ConfigError(f"{key}: expected a string, got {short_repr(value)}")
     return value
 
 
@@ -103,10 +149,10 @@ _SCALARS: dict[Any, Callable[[Any, str], Any]] = {bool: _as_bool, int: _as_int, 
 def _coerce_sequence(value: Any, origin: Any, args: tuple, key: str) -> Any:
     if origin is list:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
+            raise ConfigError(f"{key}: expected a list, got {short_repr(value)}")
         return [_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value)]
     if not isinstance(value, list | tuple):
-        raise ConfigError(f"{key}: expected a list of {len(args)} values, got {value!r}")
+        raise ConfigError(f"{key}: expected a list of {len(args)} values, got {short_repr(value)}")
     if len(args) == 2 and args[1] is Ellipsis:
         return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
     if len(value) != len(args):
@@ -141,14 +187,14 @@ def _validate(value: Any, meta: typing.Mapping[str, Any], key: str) -> None:
             continue
         if meta.get("choices") and v not in meta["choices"]:
             opts = ", ".join(map(str, meta["choices"]))
-            raise ConfigError(f"{key}: {v!r} is not one of {opts}")
+            raise ConfigError(f"{key}: {short_repr(v)} is not one of {opts}")
         if isinstance(v, int | float) and not isinstance(v, bool):
             lo, hi = meta.get("lo"), meta.get("hi")
             if lo is not None and (v < lo or (meta.get("lo_open") and v == lo)):
                 rel = ">" if meta.get("lo_open") else ">="
-                raise ConfigError(f"{key}: {v!r} out of range (must be {rel} {lo})")
+                raise ConfigError(f"{key}: {short_repr(v)} out of range (must be {rel} {lo})")
             if hi is not None and v > hi:
-                raise ConfigError(f"{key}: {v!r} out of range (must be <= {hi})")
+                raise ConfigError(f"{key}: {short_repr(v)} out of range (must be <= {hi})")
     check = meta.get("check")
     if check is not None and value is not None:
         try:
@@ -166,7 +212,7 @@ def build(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
     names = {f.name for f in dataclasses.fields(cls)}
     for k in data:
         if k not in names:
-            full = f"{prefix}.{k}" if prefix else str(k)
+            full = clip(f"{prefix}.{k}" if prefix else str(k))
             raise ConfigError(f"{full}: unknown key (known: {', '.join(sorted(names))})")
     kwargs = {}
     for f in dataclasses.fields(cls):
@@ -203,15 +249,16 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+            raise ConfigError(f"--set {short_repr(item)}: expected KEY=VALUE")
         key, raw = item.split("=", 1)
         key = key.strip()
         if not key or any(not part for part in key.split(".")):
-            raise ConfigError(f"--set {item!r}: bad key")
+            raise ConfigError(f"--set {short_repr(item)}: bad key")
         try:
             value = yaml_load(raw) if raw.strip() else ""
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{key}: cannot parse value {raw!r}: {exc}") from exc
+            raise ConfigError(f"{clip(key)}: cannot parse value {short_repr(raw)}: {describe_yaml_error(exc)}") \
+                from exc
         node = out
         parts = key.split(".")
         for part in parts[:-1]:
@@ -234,9 +281,37 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+class YAMLRefused(yaml.MarkedYAMLError):
+    """A YAML document attctl does not read (anchors or aliases, too deep, a value that cannot be built)."""
+
+
 class _Loader(yaml.SafeLoader):
-    """YAML 1.1 safe loader that also reads `1e-3` / `3e0` as floats (YAML 1.2 does; PyYAML
-    alone would return the string '1e-3')."""
+    """YAML 1.1 safe loader that also reads `1e-3` / `3e0` as floats (YAML 1.2 does; PyYAML alone would
+    return the string '1e-3'), and refuses anchors and aliases and nesting deeper than MAX_YAML_DEPTH
+    (`YAMLRefused` at the offending node): no alias bomb is ever expanded."""
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        """Compose one node (PyYAML's Composer), after checking it is neither an alias nor anchored and is
+        not nested too deeply."""
+        event = self.peek_event()
+        mark: Any = event.start_mark
+        refusal = "attctl files take no anchors (&name) or aliases (*name); write the value out in full"
+        if isinstance(event, yaml.AliasEvent):
+            raise YAMLRefused(None, None, f"YAML alias *{clip(str(event.anchor), 40)} refused: {refusal}", mark)
+        anchor = getattr(event, "anchor", None)
+        if anchor is not None:
+            raise YAMLRefused(None, None, f"YAML anchor &{clip(str(anchor), 40)} refused: {refusal}", mark)
+        if isinstance(event, yaml.SequenceStartEvent | yaml.MappingStartEvent):
+            if self._depth >= MAX_YAML_DEPTH:
+                raise YAMLRefused(None, None, f"nested more than {MAX_YAML_DEPTH} levels deep", mark)
+            self._depth += 1
+            try:
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
+        return super().compose_node(parent, index)
 
 
 _Loader.add_implicit_resolver(
@@ -247,8 +322,61 @@ _Loader.add_implicit_resolver(
 
 
 def yaml_load(text: str) -> Any:
-    """Parse YAML with the project's loader (safe, with exponent floats)."""
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 — a SafeLoader subclass
+    """Parse one YAML document with the project's loader (`_Loader`: safe, exponent floats, no anchors or
+    aliases, bounded depth). Every failure is a `yaml.YAMLError` (a value PyYAML cannot build, e.g. an
+    integer of more than 4300 digits or a bad date, is a `YAMLRefused` too)."""
+    loader = _Loader(text)
+    try:
+        return loader.get_single_data()
+    except yaml.YAMLError:
+        raise
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+        raise YAMLRefused(None, None, f"cannot read a value: {clip(str(exc))}", None) from exc
+    finally:
+        loader.dispose()
+
+
+def describe_yaml_error(exc: yaml.YAMLError) -> str:
+    """One bounded line for a YAML error: 'line L, column C: problem (context …)'."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        mark = exc.problem_mark or exc.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        what = clip(str(exc.problem or exc.context or "cannot be parsed"))
+        if exc.context and exc.problem and exc.context_mark is not None:
+            what += f" ({clip(str(exc.context), 80)} at line {exc.context_mark.line + 1})"
+        return where + what
+    return clip(str(exc) or type(exc).__name__)
+
+
+def parse_yaml(text: str, where: str, error: type[ConfigError] = ConfigError) -> Any:
+    """The YAML document in `text` (via `yaml_load`), or `error` naming `where` (e.g. 'config file x.yaml')
+    and the line: 'not valid YAML: …' for a syntax error, '… refused …' for anchors, aliases, depth."""
+    try:
+        return yaml_load(text)
+    except YAMLRefused as exc:
+        raise error(f"{where}: {describe_yaml_error(exc)}") from None
+    except yaml.YAMLError as exc:
+        raise error(f"{where}: not valid YAML: {describe_yaml_error(exc)}") from None
+
+
+def read_yaml_text(path: str | Path | Traversable, where: str, error: type[ConfigError] = ConfigError,
+                   limit: int = MAX_YAML_BYTES) -> str:
+    """The UTF-8 text of a YAML file, at most `limit` bytes, or `error` naming `where` (unreadable, too
+    large, not UTF-8). FileNotFoundError propagates for callers to whom a missing file means something."""
+    p = Path(path) if isinstance(path, str | os.PathLike) else path
+    try:
+        with p.open("rb") as f:
+            data = f.read(limit + 1)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise error(f"{where}: {exc.strerror or exc}") from None
+    if len(data) > limit:
+        raise error(f"{where}: larger than {limit} bytes; attctl's files are a few kB (is it the right file?)")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def packaged_configs() -> Traversable:
@@ -264,22 +392,18 @@ def packaged_config(name: str) -> Traversable:
 
 
 def read_yaml(path: str | Path | Traversable) -> dict[str, Any]:
-    """Read a YAML mapping, raising ConfigError for unreadable or malformed files."""
-    p = Path(path) if isinstance(path, str | os.PathLike) else path
+    """Read a YAML mapping (`read_yaml_text`, `parse_yaml`), raising ConfigError naming the file for an
+    unreadable, too large, malformed or refused file."""
+    where = f"config file {path}"
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"config file {p}: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
-    try:
-        data = yaml_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {p}: not valid YAML: {exc}") from exc
+        text = read_yaml_text(path, where)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"{where}: {exc.strerror or exc}") from None
+    data = parse_yaml(text, where)
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {p}: top level must be a mapping")
+        raise ConfigError(f"{where}: top level must be a mapping")
     return data
 
 

@@ -18,11 +18,22 @@ the C library (and so PX4) does it:
   replayed on another is a replay. Each link signs with its own link id.
 
 `clock` is the wall clock (s since the Unix epoch), injectable for tests.
+
+The key file (`signing_key_from_file`, the one reader of key files: the daemon, the Docker health
+check, and the SITL should it sign) must be private, as ssh requires of a private key: a file we own
+that the group or others may read or write (any of mode 0o077) is refused, naming the file, its mode
+and the fix (`chmod 600 FILE`); a file someone else owns (e.g. root:attctl 0640, read through the
+group) is refused when *others* may read or write it. As ssh does, a symlink is followed and the file
+it leads to is checked (the mode of the opened file, fstat: no race between check and read); it must be
+a regular file of at most `MAX_KEY_FILE_BYTES`. Error messages never quote the key's bytes.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import shlex
+import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,6 +45,12 @@ NEW_STREAM_WINDOW = 6_000_000
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 MAX_TIMESTAMP = (1 << 48) - 1
+#: Largest key file read (bytes): 32 raw bytes, 64 hex digits or a passphrase.
+MAX_KEY_FILE_BYTES = 4096
+
+
+class KeyFileError(ValueError):
+    """The signing key file cannot be used; the message names the file, the problem and the fix."""
 
 
 def timestamp_of(wall_time: float) -> int:
@@ -107,18 +124,63 @@ class SigningState:
         return "signed"
 
 
+def _too_open(st: os.stat_result) -> bool:
+    """Whether a key file with this status is readable or writable by anyone but its owner (and, for a file
+    someone else owns, its group): see the module docstring."""
+    if st.st_uid == os.geteuid():
+        return bool(st.st_mode & 0o077)
+    return bool(st.st_mode & 0o007)
+
+
+def read_private_file(path: str | Path, what: str = "signing key file") -> bytes:
+    """The bytes of a secret file, after checking (on the opened file) that it is a regular file of at most
+    MAX_KEY_FILE_BYTES that only its owner can read or write (module docstring). OSError when it cannot be
+    opened; KeyFileError naming the file, the problem and the fix otherwise."""
+    p = Path(path)
+    shown = f"{p} (a link to {os.path.realpath(p)})" if p.is_symlink() else str(p)
+    fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise KeyFileError(f"{what} {shown}: not a regular file")
+        if _too_open(st):
+            mode = stat.S_IMODE(st.st_mode)
+            raise KeyFileError(
+                f"{what} {shown}: permissions {mode:04o} are too open: the key must not be readable or "
+                f"writable by {'group or others' if st.st_uid == os.geteuid() else 'others'} "
+                f"(any local user could sign commands with it); make it private to its owner: "
+                f"chmod 600 {shlex.quote(str(p))}")
+        data = b""
+        while len(data) <= MAX_KEY_FILE_BYTES:
+            chunk = os.read(fd, MAX_KEY_FILE_BYTES + 1 - len(data))
+            if not chunk:
+                break
+            data += chunk
+    finally:
+        os.close(fd)
+    if len(data) > MAX_KEY_FILE_BYTES:
+        raise KeyFileError(f"{what} {shown}: larger than {MAX_KEY_FILE_BYTES} bytes (32 raw bytes, 64 hex "
+                           f"digits or a passphrase expected)")
+    return data
+
+
 def signing_key_from_file(path: str | Path) -> bytes:
-    """The 32-byte signing key: a file holding 32 raw bytes, 64 hex digits, or a passphrase
-    (hashed with SHA-256, as MAVProxy's `signing setup PASSPHRASE` does)."""
-    raw = Path(path).read_bytes()
+    """The 32-byte signing key from a private file (`read_private_file`: a key file others can read is
+    refused): 32 raw bytes, 64 hex digits, or a passphrase (hashed with SHA-256, as MAVProxy's
+    `signing setup PASSPHRASE` does). OSError when it cannot be read, KeyFileError when it is unusable."""
+    raw = read_private_file(path)
     if len(raw) == 32:
         return raw
-    text = raw.decode("utf-8", errors="strict").strip()
+    try:
+        text = raw.decode("utf-8", errors="strict").strip()
+    except UnicodeDecodeError:
+        raise KeyFileError(f"signing key file {path}: neither 32 raw bytes ({len(raw)} bytes) nor text "
+                           f"(64 hex digits or a UTF-8 passphrase)") from None
     if len(text) == 64:
         try:
             return bytes.fromhex(text)
         except ValueError:
             pass
     if not text:
-        raise ValueError(f"signing key file {path} is empty")
+        raise KeyFileError(f"signing key file {path} is empty")
     return hashlib.sha256(text.encode()).digest()

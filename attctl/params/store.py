@@ -10,10 +10,15 @@ The file is YAML, written by the daemon and readable (and editable) by people:
 
 Only values that differ from the defaults (the configuration's) are stored. Writes are atomic
 (a temporary file in the same directory, fsync, rename, fsync of the directory), so a crash or a
-SIGKILL leaves either the old file or the new one, never a torn one. Writes run on a background
+SIGKILL leaves either the old file or the new one, never a torn one. The temporary file is made by
+`tempfile.mkstemp` (a random name, O_CREAT | O_EXCL | O_NOFOLLOW): a link planted at a name the
+daemon might use is never followed; the rename replaces whatever is at the final path (a planted
+symlink is replaced, its target untouched). The file keeps the mode of the file it replaces; a new
+file gets 0644 less the umask (parameters are not secret), as before. Writes run on a background
 thread (`save_async`): the control loop never waits for the disk; `close()` writes what is pending.
 A file that cannot be read — not YAML, truncated, a wrong version, an unknown parameter, a value
-out of range — is a `ParamStoreError` naming the file and the problem (exit 2 at start-up: a vehicle
+out of range, YAML anchors or aliases, larger than 256 KiB (the YAML is read by attctl.config.schema,
+error messages bounded) — is a `ParamStoreError` naming the file and the problem (exit 2 at start-up: a vehicle
 never flies silently on defaults it was not meant to fly on).
 
 Default location: `$XDG_STATE_HOME/attctl/params-<sysid>.yaml` (`~/.local/state/attctl/...` when
@@ -23,15 +28,18 @@ XDG_STATE_HOME is unset); `attctl run --params FILE` or `params.file` choose ano
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import stat
+import tempfile
 import threading
 from collections.abc import Mapping
 from pathlib import Path
 
 import yaml
 
-from attctl.config.schema import ConfigError
+from attctl.config.schema import ConfigError, clip, parse_yaml, read_yaml_text, short_repr
 from attctl.params.table import PARAM_INDEX
 
 FILE_VERSION = 1
@@ -50,29 +58,28 @@ def default_path(sysid: int, env: Mapping[str, str] | None = None) -> Path:
 
 def parse(text: str, where: str) -> dict[str, float]:
     """The stored values of a parameter file's text ({name: value}); ParamStoreError naming `where`."""
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParamStoreError(f"parameter file {where}: not valid YAML: {exc}") from exc
+    doc = parse_yaml(text, f"parameter file {where}", ParamStoreError)
     if not isinstance(doc, dict):
         raise ParamStoreError(f"parameter file {where}: expected a mapping with 'version' and 'params' "
                               f"(empty or truncated file?)")
     if doc.get("version") != FILE_VERSION:
-        raise ParamStoreError(f"parameter file {where}: version {doc.get('version')!r}, expected {FILE_VERSION}")
+        raise ParamStoreError(f"parameter file {where}: version {short_repr(doc.get('version'))}, "
+                              f"expected {FILE_VERSION}")
     params = doc.get("params")
     if params is None:
         params = {}
     if not isinstance(params, dict):
         raise ParamStoreError(f"parameter file {where}: 'params' must be a mapping NAME: value")
-    unknown = sorted(set(doc) - {"version", "sysid", "params"})
+    unknown = sorted(map(str, set(doc) - {"version", "sysid", "params"}))
     if unknown:
-        raise ParamStoreError(f"parameter file {where}: unknown key(s) {', '.join(map(str, unknown))}")
+        raise ParamStoreError(f"parameter file {where}: unknown key(s) {clip(', '.join(unknown))}")
     out: dict[str, float] = {}
     for name, value in params.items():
         if name not in PARAM_INDEX:
-            raise ParamStoreError(f"parameter file {where}: unknown parameter {name!r}")
+            raise ParamStoreError(f"parameter file {where}: unknown parameter {short_repr(name)}")
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(float(value)):
-            raise ParamStoreError(f"parameter file {where}: {name}: expected a finite number, got {value!r}")
+            raise ParamStoreError(f"parameter file {where}: {name}: expected a finite number, "
+                                  f"got {short_repr(value)}")
         out[str(name)] = float(value)
     return out
 
@@ -84,20 +91,53 @@ def render(values: Mapping[str, float], sysid: int) -> str:
     return head + yaml.safe_dump({"version": FILE_VERSION, "sysid": sysid, "params": ordered}, sort_keys=False)
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` by `text` atomically (temp file, fsync, rename, fsync of the directory)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
+def _umask() -> int:
+    """The process's umask, read without changing it (Linux: /proc/self/status); 0o077 when unknown."""
     try:
-        os.fsync(fd)
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0o077
+
+
+def _mode_for(path: Path) -> int:
+    """The permission bits of the file `path` replaces: those of the regular file there now (not
+    followed if it is a link), else 0o644 less the umask."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        st = None
+    if st is not None and stat.S_ISREG(st.st_mode):
+        return stat.S_IMODE(st.st_mode) & 0o666
+    return 0o644 & ~_umask()
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Replace `path` by `text` atomically: a temporary file from `tempfile.mkstemp` in the same directory
+    (random name, O_EXCL | O_NOFOLLOW: nothing planted is followed), written, chmod-ed to `_mode_for`,
+    fsync-ed, renamed over `path` (a link at `path` is replaced, not followed), then the directory
+    fsync-ed. On failure the temporary file is removed and OSError raised; `path` is unchanged."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            os.fchmod(f.fileno(), _mode_for(path))
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(dfd)
     finally:
-        os.close(fd)
+        os.close(dfd)
 
 
 class ParamStore:
@@ -117,13 +157,9 @@ class ParamStore:
     def load(self) -> dict[str, float]:
         """The stored values ({} when there is no file yet); ParamStoreError when it is unusable."""
         try:
-            text = self.path.read_text(encoding="utf-8")
+            text = read_yaml_text(self.path, f"parameter file {self.path}", ParamStoreError)
         except FileNotFoundError:
             return {}
-        except UnicodeDecodeError as exc:
-            raise ParamStoreError(f"parameter file {self.path}: not UTF-8 text ({exc.reason})") from exc
-        except OSError as exc:
-            raise ParamStoreError(f"parameter file {self.path}: {exc.strerror or exc}") from exc
         return parse(text, str(self.path))
 
     def check_writable(self) -> None:

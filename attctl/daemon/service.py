@@ -105,11 +105,13 @@ class Daemon:
         live = LiveSettings.from_config(cfg)
         controller = AttitudeController(cfg.airframe.model(), live, cfg.controller.kinematics, _signed_drag(cfg),
                                         safety.idle_rotor_speed)
-        self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
-                           safety.max_rate, self.events, self._tap if self.tlog_path else None)
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
                             links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
+        # the sim link signs with the GCS links' state (one stream table) and its own link id
+        self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
+                           safety.max_rate, self.events, self._tap if self.tlog_path else None,
+                           self.gcs.signing_state, (cfg.signing.link_id + 2) % 256)
         store = ParamStore(cfg.params.file or default_path(links.sysid), links.sysid) if cfg.params.store else None
         self.params = ParamService(live, self.gcs, self.events, log, lambda: self.tick.control_time(), store)
         self.stats = LoopStats()

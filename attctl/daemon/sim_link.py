@@ -23,6 +23,7 @@ from attctl.control.events import EventSink, Severity
 from attctl.control.vehicle import RejectedState, VehicleState
 from attctl.core.angles import quat_to_euler_scalar
 from attctl.mavlink import codec as mio
+from attctl.mavlink.signing import SigningState
 from attctl.mavlink.udp import UdpLink, same_addr
 
 MAV = mio.MAV
@@ -35,16 +36,21 @@ class SimLink:
     """The link to the vehicle: `open()` binds; `poll(now)` returns the valid states received; `send_*` answer."""
 
     def __init__(self, endpoint: str, sysid: int, compid: int, lockstep: bool, quat_tolerance: float,
-                 max_rate: float, events: EventSink, tap: Callable[[bytes], None] | None = None) -> None:
+                 max_rate: float, events: EventSink, tap: Callable[[bytes], None] | None = None,
+                 signing: SigningState | None = None, link_id: int = 3) -> None:
+        """`signing`: the daemon's signing state (one stream table for every link) — with it, everything sent
+        is signed with `link_id` and only validly signed, fresh states are taken (the SITL does the same with
+        the same key file); without it the link is unsigned and takes the fast paths."""
         self.endpoint = endpoint
         self.lockstep = lockstep
         self.quat_tolerance = quat_tolerance
         self.max_rate = max_rate
         self.events = events
         self.tap = tap
-        self.codec = mio.MavCodec(sysid, compid)
-        # the sim link is never signed: its two outgoing messages are packed with pre-built headers (one
-        # sequence counter for both), the same bytes pymavlink would produce, in a fifth of the time
+        self.codec = mio.MavCodec(sysid, compid, link_id=link_id, signing=signing)
+        self.signed = signing is not None
+        # unsigned: the two outgoing messages are packed with pre-built headers (one sequence counter for
+        # both), the same bytes pymavlink would produce, in a fifth of the time
         enc = mio.FastEncoder(sysid, compid)
         self._fast_att = mio.FastDecoder("attitude")
         self._fast_hsq = mio.FastDecoder("hil_state_quaternion")
@@ -131,10 +137,13 @@ class SimLink:
         return self._validated((av[1], av[2], av[3]), (av[4], av[5], av[6]), int(h[2][0]), now)
 
     def _decode(self, data: bytes, now: float) -> VehicleState | RejectedState | None:
-        fast = self._fast_state(data, now)
-        if fast is not False:
-            return fast  # type: ignore[return-value]
+        if not self.signed:
+            fast = self._fast_state(data, now)
+            if fast is not False:
+                return fast  # type: ignore[return-value]
         msgs = self.codec.decode(data)
+        if self.signed:
+            msgs = self._signed_only(msgs, now)
         att = None
         t_us = None
         for m in msgs:
@@ -154,6 +163,15 @@ class SimLink:
                 self.counters["sim_malformed"] += 1
             return None
         return self._state(att, t_us, now)
+
+    def _signed_only(self, msgs: list[mio.MAVLinkMessage], now: float) -> list[mio.MAVLinkMessage]:
+        """With signing: the validly signed, fresh messages; the others are counted and said (rate-limited)."""
+        ok = [m for m in msgs if self.codec.signature_state(m) == "signed"]
+        if len(ok) < len(msgs):
+            self.counters["sim_unsigned_refused"] += len(msgs) - len(ok)
+            self.events.emit(now, "Refused unsigned or wrongly signed traffic on the sim link", Severity.WARNING,
+                             key="sim_unsigned", min_interval=5.0)
+        return ok
 
     def _state(self, m: mio.MAVLinkMessage, t_us: int | None,
                now: float) -> VehicleState | RejectedState | None:
@@ -210,10 +228,16 @@ class SimLink:
                       armed: bool) -> None:
         """HIL_ACTUATOR_CONTROLS answering the state stamped t_us (µs): controls Ω_i/Ω_max for rotors 1–4."""
         mode = _ARMED if armed else 0
-        self._send(now, self._pack_controls(t_us, self._flags, *controls, *_ZERO12, mode))
+        if self.signed:
+            self._send(now, self.codec.encode("hil_actuator_controls", t_us, [*controls, *_ZERO12], mode, self._flags))
+        else:
+            self._send(now, self._pack_controls(t_us, self._flags, *controls, *_ZERO12, mode))
 
     def send_heartbeat(self, now: float, args: tuple) -> None:
         """Our HEARTBEAT to the vehicle (the SITL learns its client from it): (type, autopilot, base_mode,
         custom_mode, system_status) as for MavCodec.encode("heartbeat", ...)."""
         typ, autopilot, base, custom, status = args
-        self._send(now, self._pack_heartbeat(custom, typ, autopilot, base, status, 3))
+        if self.signed:
+            self._send(now, self.codec.encode("heartbeat", typ, autopilot, base, custom, status))
+        else:
+            self._send(now, self._pack_heartbeat(custom, typ, autopilot, base, status, 3))

@@ -21,7 +21,6 @@ from attctl.config.schema import (
 from attctl.core.compiled.tick_kernel import KERNELS
 from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
-from attctl.core.reference import FilterParams
 from attctl.core.registry import LAW_NAMES
 
 #: Real-time waiting policies (controller.timing, attctl.daemon.loop.Waiter): sleep — block until the deadline;
@@ -114,9 +113,6 @@ class ReferenceConfig:
     accel_limit: float = field_(60.0, lo=0.1, hi=1000.0, doc="|ξ̈_d| limit, rad/s²")
     max_tilt: float = field_(1.0, lo=0.0, hi=math.pi, lo_open=True, doc="|roll|,|pitch| setpoint limit, rad")
 
-    def filter_params(self) -> FilterParams:
-        return FilterParams(self.bandwidth, self.rate_limit, self.accel_limit)
-
 
 @dataclass(frozen=True)
 class SafetyConfig:
@@ -144,6 +140,29 @@ class LinksConfig:
     gcs_local_port: int = field_(18570, lo=0, hi=65535, doc="our UDP port for the GCS link, 0 = any")
     offboard: str = field_("udpout:127.0.0.1:14540", doc="offboard-app link")
     offboard_local_port: int = field_(14580, lo=0, hi=65535, doc="our UDP port for the offboard link")
+    bind: str = field_("127.0.0.1", doc="local address of the GCS and offboard links' ports; 0.0.0.0 = every "
+                                        "interface (needed for a ground station on another host: anyone on "
+                                        "those networks can then reach the daemon, see docs/security.md)")
+    max_peers: int = field_(4, lo=0, hi=64, doc="senders admitted per GCS link besides its configured remote "
+                                                "(by a ground-station or onboard HEARTBEAT; signed, with signing "
+                                                "on); they get its telemetry")
+    peer_timeout: float = field_(10.0, lo=1.0, hi=600.0, doc="s of silence after which an admitted peer gives "
+                                                             "up its place")
+    data_rate: float = field_(100000.0, lo=1000.0, hi=1e8, doc="bytes/s each GCS link sends at most, all its "
+                                                               "targets together; streams slow down together "
+                                                               "to fit (as PX4's mavlink -r)")
+
+    def validate(self) -> None:
+        for key in ("gcs", "offboard"):
+            kind, _, rest = getattr(self, key).strip().partition(":")
+            host = rest.rpartition(":")[0].strip("[]")
+            if kind == "udpout" and host and not _loopback(host) and _loopback(self.bind):
+                raise ValueError(f"{key}: remote {host} is not on loopback while bind is {self.bind}: set "
+                                 "links.bind to the local address that reaches it (0.0.0.0: every interface)")
+
+
+def _loopback(host: str) -> bool:
+    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 class StreamSpec(typing.NamedTuple):
@@ -197,6 +216,45 @@ class SigningConfig:
 
 @dataclass(frozen=True)
 class TelemetryConfig:
+    """Zenoh telemetry (docs/telemetry.md). user / password_file / users_file / zenoh_config: zenoh's own
+    authentication and access control, from files only; a file holding a secret that group or others may
+    access is refused here (ConfigError naming the key and the chmod), the rest when telemetry opens."""
+
+    @staticmethod
+    def _private_file(path: str) -> None:
+        """ValueError unless `path` is a regular file that group and others have no access to (ssh's rule
+        for private keys)."""
+        import os
+        import stat
+
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            raise ValueError(f"cannot read {path}: {exc.strerror or exc}") from None
+        mode = stat.S_IMODE(st.st_mode)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path} is not a regular file")
+        if mode & 0o077:
+            raise ValueError(f"permissions {mode:04o} for {path} are too open: it holds a secret, so group and "
+                             f"others must have no access to it; run: chmod 600 {path}")
+
+    @staticmethod
+    def _trusted_file(path: str) -> None:
+        """ValueError unless `path` is a regular file that group and others cannot write."""
+        import os
+        import stat
+
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            raise ValueError(f"cannot read {path}: {exc.strerror or exc}") from None
+        mode = stat.S_IMODE(st.st_mode)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path} is not a regular file")
+        if mode & 0o022:
+            raise ValueError(f"permissions {mode:04o} for {path} are too open: group or others may change the "
+                             f"access control; run: chmod go-w {path}")
+
     enabled: bool = field_(True)
     mode: str = field_("peer", choices=("peer", "client"))
     listen: list[str] = field_(["tcp/127.0.0.1:7447"], doc="endpoints to listen on (peer)")
@@ -205,6 +263,22 @@ class TelemetryConfig:
     gossip: bool = field_(True)
     key_prefix: str = field_("attctl/{sysid}", doc="key prefix; {sysid} is substituted")
     state_hz: float = field_(100.0, lo=0.0, hi=2000.0, doc="state publication rate, 0 = every tick")
+    user: str | None = field_(None, doc="zenoh user this daemon authenticates as (transport.auth.usrpwd.user); "
+                                        "needs password_file")
+    password_file: str | None = field_(None, check=_private_file,
+                                       doc="file whose first line is that user's password; refused when group "
+                                           "or others may access it (chmod 600)")
+    users_file: str | None = field_(None, check=_private_file,
+                                    doc="'user:password' lines: the peers allowed to connect to this one (zenoh's "
+                                        "dictionary_file; others are refused); private like password_file")
+    zenoh_config: str | None = field_(None, check=_trusted_file,
+                                      doc="zenoh JSON5 configuration merged under these keys (access_control, "
+                                          "transport.link.tls, ...); no inline password or private key")
+
+    def validate(self) -> None:
+        if bool(self.user) != bool(self.password_file):
+            raise ValueError("user and password_file go together (zenoh authenticates a "
+                             "user with its password)")
 
 
 @dataclass(frozen=True)

@@ -25,11 +25,13 @@ paper: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+	$(BIN)/mypy
 
 # The Docker image's lock, requirements/image.txt: pyproject.toml's runtime dependencies with the
 # plot and mcap extras, plus requirements/image.in (the build backend), resolved with uv for the

@@ -28,12 +28,22 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
 - realtime_timing_1khz   the same at 1 kHz for each controller.timing mode (sleep / hybrid / spin; spin
                    pinned to the last CPU), with `steal_ms`: per CPU, the time the hypervisor took from it
                    during the run (/proc/stat; a stolen virtual CPU makes ticks late whatever the loop does);
-- tick_as_wired_us the daemon's tick as wired (Flight.tick: commander, controller, sim-link send), the same
-                   figure as baseline.daemon_tick_us;
+- tick_as_wired_us the daemon's tick as wired (attctl.daemon.tick.Tick.step: commander, controller, sim-link
+                   send; the sample recorded, the queue drained), the same figure as baseline.daemon_tick_us;
 - tick_as_wired_numba_us   the same with controller.kernel: numba (the compiled tick, the same bits), null
                    when numba is not installed (meta.numba says so);
 - demo             `attctl demo --duration D --no-plots`: its flight's sim/wall factor and the command's
-                   wall time, start-up included.
+                   wall time, start-up included;
+- floor            the machine's floor (attctl.bench.floor), measured in the same run so that figures travel
+                   between hosts: `udp_rtt_us.{blocking,busy}` the round trip of a state-sized datagram to a
+                   peer process on 127.0.0.1 and a HIL_ACTUATOR_CONTROLS-sized one back (`message_bytes`),
+                   both sides blocking in recv or busy-polling a non-blocking recv, the two processes on two
+                   CPUs (`cpus`); `udp_rtt_us_same_cpu` the same on one CPU; `max_steps_per_s` = 1e6 / median
+                   of udp_rtt_us; `in_floor_rtts`: the tick figures' medians divided by the busy median round
+                   trip; and `lockstep.fraction_of_floor`: each lockstep factor's steps per second (factor ×
+                   1000) divided by floor.max_steps_per_s.busy (= the busy round trip / the wall time of one
+                   lockstep step; 1.0 would be a step costing no more than the bare round trip).
+                   meta.cpu_model and meta.cpus name the host.
 
 The closed-loop parts start `python -m attctl sitl` and `python -m attctl run` as child processes
 (attctl.procs: the SITL binds an OS-chosen loopback port and reports it, the daemon's links send to
@@ -64,6 +74,7 @@ from attctl.bench.closed_loop import (
     server_available,
     timing_figures,
 )
+from attctl.bench.floor import floor_figures, fraction_of_floor, host, in_floor_rtts
 from attctl.bench.measure import LAWS, RATES, timer_overhead_us
 from attctl.bench.micro import (
     daemon_tick_figure,
@@ -76,16 +87,22 @@ from attctl.bench.micro import (
 from attctl.bench.report import render_table
 
 # Repetitions: (samples per micro figure, offline repeats, offline run length s, lockstep runs, lockstep s,
-# real-time s per rate, telemetry samples)
-PROFILES = {
+# real-time s per rate, telemetry samples, ...; floor: peer processes per wait mode, round trips with each)
+PROFILES: dict[str, dict[str, Any]] = {
     "quick": {"micro": 3000, "offline_reps": 3, "offline_s": 0.5, "lockstep_runs": 1, "lockstep_s": 5.0,
               "realtime_s": 5.0, "telemetry": 2000, "daemon_ticks": 1500, "mc_runs": 500, "mc_s": 3.0,
-              "timing_s": 5.0, "demo_s": 10.0, "mc_paired_runs": 200, "mc_paired_s": 2.0},
+              "timing_s": 5.0, "demo_s": 10.0, "mc_paired_runs": 200, "mc_paired_s": 2.0, "floor_runs": 1,
+              "floor_round_trips": 3000},
     "full": {"micro": 30000, "offline_reps": 5, "offline_s": 2.0, "lockstep_runs": 3, "lockstep_s": 10.0,
              "realtime_s": 20.0, "telemetry": 20000, "daemon_ticks": 10000, "mc_runs": 2500,
-             "mc_s": 10.0, "timing_s": 60.0, "demo_s": 60.0, "mc_paired_runs": 3000, "mc_paired_s": 10.0},
+             "mc_s": 10.0, "timing_s": 60.0, "demo_s": 60.0, "mc_paired_runs": 3000, "mc_paired_s": 10.0,
+             "floor_runs": 5, "floor_round_trips": 20000},
 }
 
+
+#: the lockstep factors (keys of the `lockstep` figures), each also given as a fraction of the floor
+LOCKSTEP_FACTORS = ("realtime_factor_1khz", "pinned_realtime_factor_1khz", "realtime_factor_1khz_numba",
+                    "pinned_realtime_factor_1khz_numba")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -99,7 +116,8 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
     """Measure everything; figures that cannot be measured are null and listed in meta.errors."""
     prof = PROFILES["quick" if quick else "full"]
     errors: list[str] = []
-    meta: dict[str, Any] = {"quick": quick, "cpus": os.cpu_count(), "python": platform.python_version(),
+    meta: dict[str, Any] = {"quick": quick, "cpus": os.cpu_count(), "cpu_model": host()["cpu_model"],
+                            "python": platform.python_version(),
                             "numpy": np.__version__, "platform": platform.platform(),
                             "loadavg": " ".join(f"{x:.2f}" for x in os.getloadavg()),
                             "timer_overhead_us": timer_overhead_us()}
@@ -137,6 +155,8 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         prof["mc_paired_runs"], prof["mc_paired_s"], os.cpu_count() or 1)) or (None, "failed (see errors)")
     meta["montecarlo_paired"] = mcp_note
 
+    floor = attempt("floor: UDP round trip between two processes",
+                    lambda: floor_figures(prof["floor_runs"], prof["floor_round_trips"]))
     lockstep = timing = demo = None
     realtime: dict[str, Any] = {str(r): None for r in RATES}
     meta["realtime_compute_us"] = {}
@@ -153,6 +173,9 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
                               lockstep_figures(prof["lockstep_runs"], prof["lockstep_s"], pin, "numba")) \
                     if numba else None
                 lockstep[key] = None if fig is None else fig["realtime_factor_1khz"]
+            lockstep["fraction_of_floor"] = {
+                k: fraction_of_floor(None if lockstep.get(k) is None else lockstep[k] * 1000.0, floor)
+                for k in LOCKSTEP_FACTORS}
         for hz in RATES:
             rt = attempt(f"real-time loop {hz} Hz", lambda hz=hz: realtime_figures(hz, prof["realtime_s"]))
             if rt is not None:
@@ -165,6 +188,11 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         demo = attempt("attctl demo", lambda: demo_figure(prof["demo_s"]))
     else:
         errors.append("closed loop: sitl/server.py is not there (sitl.server not importable)")
+    if floor is not None:
+        tick_medians = {"tick_us": micro.get("tick_us"), "tick_as_wired_us": baseline.get("daemon_tick_us"),
+                        "tick_as_wired_numba_us": tick_numba}
+        floor["in_floor_rtts"] = {k: in_floor_rtts(None if v is None else v["median"], floor)
+                                  for k, v in tick_medians.items()}
     meta["errors"] = errors
     meta["profile"] = prof
     return {
@@ -181,6 +209,7 @@ def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
         "tick_as_wired_numba_us": tick_numba,
         "demo": demo,
         "montecarlo_paired_runs_per_law_per_min": mcp,
+        "floor": floor,
         "baseline": baseline,
         "meta": meta,
     }

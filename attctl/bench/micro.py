@@ -121,12 +121,14 @@ def micro_figures(samples: int) -> dict[str, Any]:
 
 
 def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] | None:
-    """Daemon.tick as it stands (HOLD, armed, no telemetry, links to sockets held here), µs per tick, with
-    `controller.kernel` = `kernel`."""
+    """The daemon's tick as wired (HOLD, armed, no telemetry, links to sockets held here), µs per tick, with
+    `controller.kernel` = `kernel`: one pass of attctl.daemon.tick.Tick (commander, controller, the
+    HIL_ACTUATOR_CONTROLS send, the certificate), its sample recorded (Reporter.record) and the pass's queue
+    drained (Tick.drain), as the daemon's loop does for each state."""
     from attctl.config.schema import load_config
     from attctl.config.sections import AttctlConfig
+    from attctl.control.vehicle import VehicleState
     from attctl.daemon.service import Daemon
-    from attctl.daemon.sim_link import VehicleState
 
     # the three links send to sockets held here for the measurement (nobody else can have those ports)
     with contextlib.ExitStack() as held, open(os.devnull, "w") as null, contextlib.redirect_stderr(null), \
@@ -141,15 +143,17 @@ def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] |
         try:
             d.open()
             # as the daemon builds it from a state message: tuples of floats, the µs time stamp
-            fl = d.flight
-            fl.state = VehicleState(0.0, (0.1, 0.2, 0.3), (0.1, 0.1, 0.1), time.monotonic(), 0)
-            fl.commander.armed = True
+            tick, rep = d.tick, d.reporter
+            tick.state = VehicleState(0.0, (0.1, 0.2, 0.3), (0.1, 0.1, 0.1), time.monotonic(), 0)
+            tick.commander.armed = True
 
             def one(k: int) -> None:
                 now = time.monotonic()
-                st = fl.state
+                st = tick.state
+                assert st is not None
                 st.t, st.t_us, st.received = k * 1e-3, k * 1000, now
-                fl.tick(now, k * 1e-3, k * 1000)
+                rep.record(tick.step(now, k * 1e-3, k * 1000))
+                tick.drain()
 
             us = time_calls(one, ticks)
         finally:

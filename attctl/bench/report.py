@@ -19,8 +19,9 @@ def render_table(doc: dict) -> str:
     """The figures as a readable text table."""
     b = doc.get("baseline") or {}
     meta = doc.get("meta", {})
-    out = [f"attctl bench ({'quick' if meta.get('quick') else 'full'}) — {meta.get('cpus')} CPUs, "
-           f"Python {meta.get('python')}, numpy {meta.get('numpy')}, load {meta.get('loadavg')}",
+    out = [f"attctl bench ({'quick' if meta.get('quick') else 'full'}) — {meta.get('cpu_model') or 'CPU ?'}, "
+           f"{meta.get('cpus')} CPUs, Python {meta.get('python')}, numpy {meta.get('numpy')}, "
+           f"load {meta.get('loadavg')}",
            "",
            f"{'per call (µs)':34} {'median':>9} {'p99':>9} {'max':>9} | {'numpy median':>12} {'ratio':>6}"]
 
@@ -60,18 +61,8 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     mcp = doc.get("montecarlo_paired_runs_per_law_per_min")
     out.append(f"Monte Carlo paired study, runs per law per minute: {'—' if mcp is None else f'{mcp:,.0f}'}  "
                f"({meta.get('montecarlo_paired', '')})")
-    ls = doc.get("lockstep")
-    if ls:
-        out.append(f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "
-                   f"{ls['realtime_factor_1khz']:.2f}× real time"
-                   + (f"; daemon on its own CPU {ls['pinned_realtime_factor_1khz']:.2f}×"
-                      if ls.get("pinned_realtime_factor_1khz") is not None else ""))
-        if ls.get("realtime_factor_1khz_numba") is not None:
-            pin = ls.get("pinned_realtime_factor_1khz_numba")
-            out.append(f"  compiled tick (controller.kernel: numba): {ls['realtime_factor_1khz_numba']:.2f}×"
-                       + (f"; daemon on its own CPU {pin:.2f}×" if pin is not None else ""))
-    else:
-        out.append("lockstep daemon+SITL over UDP @ 1 kHz: —")
+    out += _floor_lines(doc.get("floor"))
+    out += _lockstep_lines(doc.get("lockstep"))
     out.append("")
     out.append(f"{'real-time loop':16} {'late p50':>9} {'p99':>9} {'max µs':>9} {'overruns/min':>13} {'CPU %':>7} "
                f"{'compute p50/p99 µs':>19}")
@@ -108,4 +99,47 @@ def _throughput_and_loops(doc: dict, meta: dict) -> list[str]:
     if dm:
         out.append(f"attctl demo --duration {dm['duration_s']:g}: flight {dm['flight_realtime_factor']:.1f}× real "
                    f"time, whole command {dm['command_wall_s']:.1f} s wall")
+    return out
+
+
+def _floor_lines(fl: dict | None) -> list[str]:
+    """The floor (attctl.bench.floor): the bare UDP round trip between two processes, per way of waiting and
+    placement, and the tick figures in units of the busy one on two CPUs."""
+    if not fl:
+        return ["floor (UDP round trip between two processes on 127.0.0.1): —"]
+    size, top, cpus = fl.get("message_bytes") or {}, fl.get("max_steps_per_s") or {}, fl.get("cpus") or {}
+    out = [f"floor: UDP round trip between two processes on 127.0.0.1, {size.get('state')} B there, "
+           f"{size.get('controls')} B back ({fl.get('round_trips')} of each kind; µs):"]
+    for key, where in (("udp_rtt_us", "two_cpus"), ("udp_rtt_us_same_cpu", "same_cpu")):
+        for mode in ("blocking", "busy"):
+            label = f"{mode}, CPUs {'+'.join(str(c) for c in cpus.get(where, ()))}"
+            m = top.get(mode) if key == "udp_rtt_us" else None
+            out.append(f"  {label:32} {_row3((fl.get(key) or {}).get(mode))}"
+                       + (f"   at most {m:,.0f} steps/s" if m is not None else ""))
+    rel = {k: v for k, v in (fl.get("in_floor_rtts") or {}).items() if v is not None}
+    if rel:
+        out.append("  tick medians in busy two-CPU round trips: " + ", ".join(f"{k} {v:.2f}" for k, v in rel.items()))
+    return out
+
+
+def _lockstep_lines(ls: dict | None) -> list[str]:
+    """The lockstep factors, each with its fraction of the floor (attctl.bench.floor.fraction_of_floor)."""
+    if not ls:
+        return ["lockstep daemon+SITL over UDP @ 1 kHz: —"]
+    frac = ls.get("fraction_of_floor") or {}
+
+    def of_floor(key: str) -> str:
+        return "" if frac.get(key) is None else f" ({frac[key]:.3f} of the floor)"
+
+    pinned = ls.get("pinned_realtime_factor_1khz")
+    out = [f"lockstep daemon+SITL over UDP @ 1 kHz: {ls['ticks_per_s']:.0f} ticks/s = "
+           f"{ls['realtime_factor_1khz']:.2f}× real time{of_floor('realtime_factor_1khz')}"
+           + (f"; daemon on its own CPU {pinned:.2f}×{of_floor('pinned_realtime_factor_1khz')}"
+              if pinned is not None else "")]
+    if ls.get("realtime_factor_1khz_numba") is not None:
+        pin = ls.get("pinned_realtime_factor_1khz_numba")
+        out.append(f"  compiled tick (controller.kernel: numba): {ls['realtime_factor_1khz_numba']:.2f}×"
+                   f"{of_floor('realtime_factor_1khz_numba')}"
+                   + (f"; daemon on its own CPU {pin:.2f}×{of_floor('pinned_realtime_factor_1khz_numba')}"
+                      if pin is not None else ""))
     return out

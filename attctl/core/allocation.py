@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -150,8 +151,8 @@ class Mixer:
             if not np.all((w_min >= 0) & (w_min < w_max)):
                 raise ValueError("need 0 <= rotor_speed_min < rotor_speed_max (every element)")
             self.rotor_speed_min, self.rotor_speed_max = w_min, w_max
-        self.t_min = self.c * self.rotor_speed_min**2
-        self.t_max = self.c * self.rotor_speed_max**2
+        self.t_min: float | np.ndarray = self.c * self.rotor_speed_min**2
+        self.t_max: float | np.ndarray = self.c * self.rotor_speed_max**2
         # Per-rotor thrust contributions of unit roll, pitch and yaw torque (zero sum).
         self._rp = self.M_inv[:, 1:3]  # (4, 2)
         self._y = self.M_inv[:, 3]  # (4,)
@@ -170,10 +171,11 @@ class Mixer:
         rotor_speed_min[rows], rotor_speed_max[rows], without the set-up cost."""
         sub = object.__new__(Mixer)
         sub.__dict__.update(self.__dict__)
-        sub.rotor_speed_min = self.rotor_speed_min[rows]  # type: ignore[index]
-        sub.rotor_speed_max = self.rotor_speed_max[rows]  # type: ignore[index]
-        sub.t_min = self.t_min[rows]
-        sub.t_max = self.t_max[rows]
+        # per-run limits are arrays (a mixer of scalar limits has no runs to restrict): the casts only say so
+        sub.rotor_speed_min = cast(np.ndarray, self.rotor_speed_min)[rows]
+        sub.rotor_speed_max = cast(np.ndarray, self.rotor_speed_max)[rows]
+        sub.t_min = cast(np.ndarray, self.t_min)[rows]
+        sub.t_max = cast(np.ndarray, self.t_max)[rows]
         return sub
 
     def forward(self, rotor_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
+from typing import Any
 
 from attctl.config.sections import STREAMS, AttctlConfig
 from attctl.core.laws import LawParams, parse_exponent
@@ -133,7 +134,8 @@ def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
         streams[spec.attr.split(".", 1)[1]] = float(value)
         new = replace(live, streams=streams)
     else:
-        new = replace(live, **{spec.attr: value})
+        changes: dict[str, Any] = {spec.attr: value}  # an int or a float, as the field's spec says
+        new = replace(live, **changes)
     if spec.attr in ("exp_num", "exp_den"):
         try:
             parse_exponent(Fraction(new.exp_num, new.exp_den))

@@ -12,7 +12,7 @@ parameters the controller assumes; `faults.mismatch` scales them on purpose.
 The initial state is at rest (zero angles and rates) unless `initial.preset: paper` (the paper's
 x(0), section IV: `attctl demo` asks for it) or explicit `initial.attitude` / `initial.rates` say
 otherwise. `sim.client` / `sim.client_timeout` choose whom the server serves and `signing.*` its
-MAVLink 2 signing (sitl/server.py).
+MAVLink 2 signing (sitl/admission.py).
 
 Units: rad, rad/s, N·m, kg·m², s, Hz; frames body FRD w.r.t. NED.
 """

@@ -3,35 +3,13 @@
 `attctl sitl [-c FILE] [--set KEY=VALUE]...` and `python -m sitl` run `main()`.
 
 Protocol (DESIGN.md, "Links and messages"):
-- We bind UDP `sim.host:sim.port` (127.0.0.1:4560) and serve one *client* at a time:
-  the first sender of a valid HEARTBEAT or HIL_ACTUATOR_CONTROLS (or only `sim.client`,
-  HOST:PORT, when configured). Everything we send goes to it (nothing before one is
-  known); a datagram from anyone else is counted (`foreign`) and dropped unread: no
-  state goes to them, no control is taken from them. The client is replaced only
-  once it has been silent for `sim.client_timeout` wall seconds (a live daemon
-  answers every state and sends a HEARTBEAT each second), or at once when its socket
-  is closed (the kernel's ICMP port unreachable for its address, read from the
-  socket's error queue, IP_RECVERR): a restarted daemon is served again without
-  restarting us. Each change of client is logged.
-- Signing (`signing.key_file`, as the daemon's): everything we send is signed
-  (MAVLink 2, `attctl.mavlink.signing`, link id `signing.link_id`; a resent state is
-  signed again, never replayed) and only a validly signed, fresh HEARTBEAT or
-  HIL_ACTUATOR_CONTROLS counts, for becoming the client as for flying: unsigned ones
-  are refused (`unsigned_refused`), wrongly signed, replayed or stale ones too
-  (`bad_signature`), and so is one signed before we started (a recording replayed
-  into a freshly started SITL, which the spec's one-minute window for a new stream
-  would let in). The key file is read as the daemon reads its own (a file that its
-  group or others may read is refused).
-- State: ONE datagram holding `ATTITUDE` (time_boot_ms = sim time in ms; roll,
-  pitch, yaw Euler ZYX wrapped to (−π, π]; rollspeed/pitchspeed/yawspeed = body
-  rates p, q, r in rad/s) followed by `HIL_STATE_QUATERNION` (time_usec = sim time
-  in µs exactly, attitude_quaternion [w, x, y, z] of body FRD w.r.t. NED, the body
-  rates; every other field 0). `HEARTBEAT` at `sim.heartbeat_hz` wall
-  (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC), ids `sim.sysid` / `sim.compid`.
-- Input: `HIL_ACTUATOR_CONTROLS`, controls[0..3] = Ω_i/Ω_max ∈ [0, 1] for rotors 1–4
-  of eq. (4) (1 aft, 2 left, 3 front, 4 right); without MAV_MODE_FLAG_SAFETY_ARMED
-  in `mode` all rotors are commanded to 0. NaN → 0, ±inf and out-of-range values
-  clamped to [0, 1]; each kind counted.
+- We bind UDP `sim.host:sim.port` (127.0.0.1:4560) and serve one *client* at a time
+  (`sitl.admission.ClientLatch`): everything we send goes to it, nothing before one is
+  known. Signing (`signing.key_file`): everything we send is signed and only validly
+  signed, fresh messages count (`sitl.admission.SigningPolicy`).
+- The datagrams (`sitl.wire`): the state (ATTITUDE + HIL_STATE_QUATERNION, sim time in
+  µs) and `HEARTBEAT` at `sim.heartbeat_hz` wall, sent by `sitl.traffic.Outbox`; the
+  HIL_ACTUATOR_CONTROLS read by `sitl.traffic.Intake`, controls sanitised to [0, 1] and counted.
 - Lockstep (`sim.mode: lockstep`, the default): send the state for t; wait for the
   HIL_ACTUATOR_CONTROLS with time_usec == t (others are stale: ignored, counted);
   apply it; integrate one step `sim.dt`; t += dt; send the new state. With no answer
@@ -42,19 +20,19 @@ Protocol (DESIGN.md, "Links and messages"):
 - Real time (`sim.mode: realtime`): integrate on the wall clock × speed, stream the
   state every 1/`sim.state_rate_hz` of sim time, hold the last command, rotors to 0
   when no command came for `sim.command_timeout` wall seconds.
-- SIGINT/SIGTERM: exit 0 printing the counters; SIGUSR1: print them; a status line
-  every `sim.status_period` wall seconds (stderr). Bad config, an unusable key file
-  or a port in use: exit 2 with a message naming the problem.
+- SIGINT/SIGTERM: exit 0 printing the counters (`sitl.counters.SitlCounters`); SIGUSR1:
+  print them; a status line every `sim.status_period` wall seconds (stderr). Bad config,
+  an unusable key file or a port in use: exit 2 with a message naming the problem.
 
-Packet loss per direction (`faults.loss.*`, seeded by `faults.seed`) is injected
-here, from independent random streams, so loss never changes the sensor noise.
-The simulated vehicle (rotors, plant, faults, observation) is `sitl.vehicle.Vehicle`,
-the truth record `sitl.truth`; the minimal lockstep client is `sitl.client.SimClient`.
+Packet loss per direction (`faults.loss.*`, seeded by `faults.seed`) is injected in
+`sitl.traffic`, from independent random streams, so loss never changes the sensor noise.
+The simulated vehicle (rotors, plant, faults, observation) is `sitl.vehicle.Vehicle`, the
+truth record `sitl.truth`; the minimal lockstep client is `sitl.client.SimClient`.
+Times are `time.monotonic()` seconds.
 """
 
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
@@ -64,98 +42,16 @@ import struct
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
 from typing import Any, TextIO
 
-import numpy as np
-
-from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec
-from attctl.mavlink.signing import SigningState, signature_fields, signing_key_from_file, timestamp_of
 from attctl.mavlink.udp import Endpoint, UdpLink
-from sitl.config import ConfigError, SitlConfig, parse_client
+from sitl.admission import ClientLatch, SigningPolicy
+from sitl.config import SitlConfig
+from sitl.counters import SitlCounters
+from sitl.traffic import Intake, Outbox
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
-
-ARMED_FLAG = MAV.MAV_MODE_FLAG_SAFETY_ARMED  # in HIL_ACTUATOR_CONTROLS.mode and our HEARTBEAT
-#: Linux's IP_RECVERR / IPV6_RECVERR (not in Python 3.11's socket module): ICMP errors to the error queue.
-_RECVERR = {socket.AF_INET: (socket.IPPROTO_IP, getattr(socket, "IP_RECVERR", 11)),
-            socket.AF_INET6: (socket.IPPROTO_IPV6, getattr(socket, "IPV6_RECVERR", 25))}
-#: At most one "ignoring a stranger" log line per this many wall seconds.
-FOREIGN_LOG_PERIOD = 10.0
-
-
-@dataclass
-class SitlCounters:
-    """What the server counted; printed at exit, on SIGUSR1 and in the status line."""
-
-    datagrams: int = 0
-    malformed: int = 0
-    wrong_type: int = 0
-    heartbeats_in: int = 0
-    actuator_in: int = 0
-    stale_actuator: int = 0
-    nonfinite_controls: int = 0
-    out_of_range_controls: int = 0
-    lost_state: int = 0
-    lost_actuator: int = 0
-    steps: int = 0
-    states_sent: int = 0
-    resends: int = 0
-    clients: int = 0
-    send_errors: int = 0
-    command_timeouts: int = 0
-    state_clamped: int = 0
-    overruns: int = 0
-    foreign: int = 0
-    unsigned_refused: int = 0
-    bad_signature: int = 0
-    client_gone: int = 0
-
-    def line(self) -> str:
-        """`name=value ...` of every counter."""
-        return " ".join(f"{f.name}={getattr(self, f.name)}" for f in fields(self))
-
-
-def load_signing_key(cfg: SitlConfig) -> bytes | None:
-    """The 32-byte key of `signing.key_file`, None when signing is off. Read by
-    `attctl.mavlink.signing.signing_key_from_file`, the daemon's reader, so that the same files are taken
-    and refused (one a group or others may read, for one); ConfigError naming the key when it is unusable."""
-    path = cfg.signing.key_file
-    if not path:
-        return None
-    try:
-        return signing_key_from_file(path)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"signing.key_file: {exc}") from exc
-
-
-def _same_host_port(a: tuple, b: tuple) -> bool:
-    """The same (host, port), whatever else an IPv6 address tuple carries."""
-    return a[0] == b[0] and a[1] == b[1]
-
-
-
-def _sanitise(values: Sequence[float], counters: SitlCounters) -> tuple[float, float, float, float]:
-    """The first four controls as floats in [0, 1]: NaN → 0 and ±inf / out-of-range clipped, each counted."""
-    if len(values) >= 4:
-        c0, c1, c2, c3 = values[0], values[1], values[2], values[3]
-        if 0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0:  # NaN fails
-            return (float(c0), float(c1), float(c2), float(c3))
-    out = []
-    for v in values[:4]:
-        if v != v:  # NaN
-            counters.nonfinite_controls += 1
-            v = 0.0
-        elif v < 0.0 or v > 1.0:
-            if math.isinf(v):
-                counters.nonfinite_controls += 1
-            else:
-                counters.out_of_range_controls += 1
-            v = 0.0 if v < 0.0 else 1.0
-        out.append(float(v))
-    while len(out) < 4:
-        out.append(0.0)
-    return (out[0], out[1], out[2], out[3])
+from sitl.wire import ARMED_FLAG, Actuation, SitlWire, sanitise
 
 
 class _Pace:
@@ -182,18 +78,15 @@ class _Pace:
 
 
 class SitlServer:
-    """The UDP MAVLink endpoint wrapping a `Vehicle`."""
+    """The UDP MAVLink endpoint wrapping a `Vehicle`: the lockstep or real-time serving loop over the client
+    of `latch`, what `outbox` sends and `intake` reads, the housekeeping (heartbeat, status line, SIGUSR1)."""
 
     def __init__(self, cfg: SitlConfig, log: TextIO | None = None) -> None:
         self.cfg = cfg
         self.log = log if log is not None else sys.stderr
         self.counters = SitlCounters()
-        key = load_signing_key(cfg)
-        self.signing = SigningState(key) if key is not None else None
-        # Nothing validly signed for us can have been signed before we started (1 s of slack for the clock): an
-        # older packet is a recording replayed, which the signing spec's one-minute window for a new stream
-        # would take from a freshly started SITL.
-        self._signed_since = timestamp_of(time.time() - 1.0)
+        policy = SigningPolicy(cfg, self.counters)
+        self.signing = policy.state
         self.vehicle = Vehicle(cfg)
         self.truth = TruthOutput(cfg)
         try:
@@ -203,227 +96,77 @@ class SitlServer:
             raise
         self.sock: socket.socket = self.link.sock
         self.port = self.link.local_address[1]
-        self._recverr = self._enable_recverr()
-        self.codec = MavCodec(cfg.sim.sysid, cfg.sim.compid, signing=self.signing, link_id=cfg.signing.link_id)
-        self.enc = FastEncoder(cfg.sim.sysid, cfg.sim.compid)
-        self._pack_att = self.enc.packer("attitude")
-        self._pack_hsq = self.enc.packer("hil_state_quaternion")
-        self._pack_hb = self.enc.packer("heartbeat")
-        self._act = FastDecoder("hil_actuator_controls")
-        self._hb_id = FastDecoder("heartbeat").msgid
-        self.client: tuple | None = None
-        self.client_seen = -math.inf  # monotonic s of the client's last accepted datagram
-        self._gone: tuple[tuple, float] | None = None  # (address, monotonic s) of a client whose socket closed
-        self.only_client = parse_client(cfg.sim.client) if cfg.sim.client else None
-        self.client_timeout = cfg.sim.client_timeout
-        self._foreign_logged = -math.inf
+        self.latch = ClientLatch(cfg, self.sock, self.counters, self.log)
+        self.wire = SitlWire(cfg.sim.sysid, cfg.sim.compid, self.signing, cfg.signing.link_id)
+        self.outbox = Outbox(cfg, self.sock, self.latch, self.wire, self.vehicle, self.counters)
+        self.intake = Intake(cfg, self.wire, self.latch, policy, self.counters, self._on_new_client)
         self.stop = False
         self.exit_code = 0
         self._usr1 = False
-        f = cfg.faults
-        self._loss_out = f.loss.state
-        self._loss_in = f.loss.actuator
-        self._fast_in = self._loss_in == 0.0 and self.signing is None
-        self._rng_out = np.random.default_rng([f.seed, 1])
-        self._rng_in = np.random.default_rng([f.seed, 2])
         self.truth.start_telemetry(lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
         self.speed = cfg.sim.speed_factor
         self._hb_period = 1.0 / cfg.sim.heartbeat_hz if cfg.sim.heartbeat_hz > 0 else math.inf
         self._status_period = cfg.sim.status_period if cfg.sim.status_period > 0 else math.inf
         self._end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
-        self._state = b""
-        self._build_state()
+        self.outbox.build_state()
 
-    # -- messages --------------------------------------------------------------
+    # -- the client (the latch's) -----------------------------------------------------
+    @property
+    def client(self) -> tuple | None:
+        """The address served, None before one is known."""
+        return self.latch.client
+
+    @property
+    def client_seen(self) -> float:
+        """Monotonic s of the client's last accepted datagram."""
+        return self.latch.client_seen
+
+    @client_seen.setter
+    def client_seen(self, now: float) -> None:
+        self.latch.client_seen = now
+
+    @property
+    def client_timeout(self) -> float:
+        """`sim.client_timeout`, wall s."""
+        return self.latch.client_timeout
+
+    @property
+    def _recverr(self) -> bool:
+        """True when the socket queues ICMP errors (IP_RECVERR)."""
+        return self.latch.recverr
+
+    # -- messages (the outbox's, the intake's) ---------------------------------------------
+    @property
+    def _state(self) -> bytes:
+        """The last state datagram built."""
+        return self.outbox.state
+
     def _build_state(self) -> bytes:
-        """The state datagram for the current sim time (signed with a fresh timestamp when signing is on)."""
-        veh = self.vehicle
-        t_us = veh.t_us
-        o = veh.observe()
-        if self.signing is not None:
-            enc = self.codec.encode
-            self._state = (enc("attitude", (t_us // 1000) & 0xFFFFFFFF, o[0], o[1], o[2], o[3], o[4], o[5])
-                           + enc("hil_state_quaternion", t_us, (o[6], o[7], o[8], o[9]), o[3], o[4], o[5],
-                                 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
-            return self._state
-        self._state = (self._pack_att((t_us // 1000) & 0xFFFFFFFF, o[0], o[1], o[2], o[3], o[4], o[5])
-                       + self._pack_hsq(t_us, o[6], o[7], o[8], o[9], o[3], o[4], o[5],
-                                        0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
-        return self._state
+        """The state datagram for the current sim time (`Outbox.build_state`)."""
+        return self.outbox.build_state()
 
-    def _resend_state(self) -> None:
-        """The current state again (signed: signed anew, since a receiver refuses a signature it has seen)."""
-        self._send(self._build_state() if self.signing is not None else self._state, state=True)
+    def _receive(self, data: bytes, addr: tuple) -> list[Actuation]:
+        """One datagram → actuator messages in it (time_usec, controls, mode); nothing from a foreign sender."""
+        return self.intake.receive(data, addr)
 
-    def _send(self, data: bytes, state: bool = False) -> None:
-        if self.client is None:
-            return
-        if state:
-            if self._loss_out > 0.0 and self._rng_out.random() < self._loss_out:
-                self.counters.lost_state += 1
-                return
-            self.counters.states_sent += 1
-        try:
-            self.sock.sendto(data, self.client)
-        except OSError:
-            self.counters.send_errors += 1
-            self._read_errors()
-
-    def _heartbeat(self) -> None:
-        base = MAV.MAV_MODE_FLAG_HIL_ENABLED | (ARMED_FLAG if self.vehicle.armed else 0)
-        if self.signing is not None:
-            self._send(self.codec.encode("heartbeat", MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, base, 0,
-                                         MAV.MAV_STATE_ACTIVE))
-        else:
-            self._send(self._pack_hb(0, MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, base,
-                                     MAV.MAV_STATE_ACTIVE, 3))
-
-    # -- the client -----------------------------------------------------------------
-    def _enable_recverr(self) -> bool:
-        """Ask the kernel (Linux) to queue ICMP errors on our socket, so that a client whose socket closed
-        is noticed at once (`_read_errors`); False where that is not available."""
-        opt = _RECVERR.get(self.sock.family)
-        if opt is None or not sys.platform.startswith("linux"):
-            return False
-        try:
-            self.sock.setsockopt(opt[0], opt[1], 1)
-        except OSError:
-            return False
-        return True
-
-    def _read_errors(self) -> None:
-        """Drain the socket's error queue (bounded); a 'port unreachable' for the client's address means its
-        socket is closed: it is released, and the next valid sender is served at once."""
-        if not self._recverr:
-            return
-        for _ in range(64):
-            try:
-                _, anc, _, addr = self.sock.recvmsg(1, 512, socket.MSG_ERRQUEUE | socket.MSG_DONTWAIT)
-            except OSError:  # EAGAIN: the queue is empty
-                return
-            ee_errno = struct.unpack_from("=I", anc[0][2])[0] if anc and len(anc[0][2]) >= 4 else 0
-            if (ee_errno == errno.ECONNREFUSED and self.client is not None and addr
-                    and _same_host_port(addr, self.client)):
-                self.counters.client_gone += 1
-                self.log.write(f"sitl: client {self.client[0]}:{self.client[1]} went away (port unreachable); "
-                               "serving the next valid sender\n")
-                self.log.flush()
-                self._gone = (self.client, time.monotonic())
-                self.client, self.client_seen = None, -math.inf
-
-    def _foreign(self, addr: tuple, now: float) -> bool:
-        """True when a datagram from `addr` is to be ignored unread: not `sim.client` when one is configured,
-        or not our client while our client is alive (heard within `sim.client_timeout`)."""
-        if self.only_client is not None and not _same_host_port(addr, self.only_client):
-            return True
-        client = self.client
-        return client is not None and addr != client and now - self.client_seen <= self.client_timeout
-
-    def _ignore(self, addr: tuple, now: float) -> None:
-        """Count a stranger's datagram; say so in the log at most every FOREIGN_LOG_PERIOD s."""
-        self.counters.foreign += 1
-        if now - self._foreign_logged >= FOREIGN_LOG_PERIOD:
-            self._foreign_logged = now
-            whom = (f"serving {self.client[0]}:{self.client[1]}" if self.client is not None
-                    else f"sim.client is {self.cfg.sim.client}")
-            self.log.write(f"sitl: ignoring datagrams from {addr[0]}:{addr[1]} ({whom}; "
-                           f"foreign={self.counters.foreign})\n")
-            self.log.flush()
-
-    def _admit(self, addr: tuple, now: float, heartbeat: bool) -> bool | None:
-        """`addr` sent a valid message (a HEARTBEAT when `heartbeat`; never called for a foreign sender): False
-        when it is the client, True when it now becomes the client, None when it is refused after all: the
-        address whose socket just closed, sending anything but a HEARTBEAT within `sim.client_timeout` (what
-        that socket sent before it closed, still queued; a program started anew on that port says HEARTBEAT
-        first), counted as a stale answer (`stale_actuator`)."""
-        if addr == self.client:
-            self.client_seen = now
-            return False
-        gone = self._gone
-        if gone is not None and addr == gone[0] and not heartbeat and now - gone[1] <= self.client_timeout:
-            self.counters.stale_actuator += 1
-            return None
-        if self.client is not None:
-            self.log.write(f"sitl: client {self.client[0]}:{self.client[1]} silent for "
-                           f"{self.client_timeout:g} s: replaced\n")
-        self.client, self.client_seen, self._gone = addr, now, None
-        self.counters.clients += 1
-        return True
-
-    def _apply(self, controls: Sequence[float], mode: int) -> None:
-        c = _sanitise(controls, self.counters)
-        self.vehicle.set_command(c, bool(mode & ARMED_FLAG))
-
-    def _classify(self, data: bytes, addr: tuple, now: float) -> list[tuple[int, Sequence[float], int]]:
-        """Slow path: decode with pymavlink via MavCodec (signatures checked there when signing is on); returns
-        the actuator messages (time_usec, controls, mode); a valid HEARTBEAT or HIL_ACTUATOR_CONTROLS makes the
-        sender the client (the caller has ruled out a foreign one); counts the rest."""
-        codec = self.codec
-        before = codec.bad_packets
-        msgs = codec.decode(data)
-        if codec.bad_packets - before or not msgs:
-            self.counters.malformed += 1
-        out = []
-        heartbeat = False
-        for m in msgs:
-            if self.signing is not None:
-                sig = codec.signature_state(m)
-                if sig == "signed" and (signature_fields(bytes(m.get_msgbuf())) or (0, 0))[1] < self._signed_since:
-                    sig = "stale"  # signed before we started: replayed
-                if sig != "signed":
-                    if sig == "unsigned":
-                        self.counters.unsigned_refused += 1
-                    else:
-                        self.counters.bad_signature += 1
-                    continue
-            typ = m.get_type()
-            if typ == "HIL_ACTUATOR_CONTROLS":
-                self.counters.actuator_in += 1
-                out.append((int(m.time_usec), list(m.controls), int(m.mode)))
-            elif typ == "HEARTBEAT":
-                self.counters.heartbeats_in += 1
-                heartbeat = True
-            else:
-                self.counters.wrong_type += 1
-        if out or heartbeat:
-            admitted = self._admit(addr, now, heartbeat)
-            if admitted is None:
-                return []
-            if admitted:  # a client that only said HEARTBEAT is sent the state now; an answer is processed next
-                self._on_new_client(send_state=not out)
-        return out
+    def _actuators(self, data: bytes, addr: tuple) -> list[Actuation]:
+        """The actuator messages of one datagram (`Intake.actuators`: the client's fast path first)."""
+        return self.intake.actuators(data, addr)
 
     def _on_new_client(self, send_state: bool) -> None:
         """Log the new client; in lockstep, a client that only said HEARTBEAT gets the current
         state at once (it is waiting for one)."""
-        assert self.client is not None
-        self.log.write(f"sitl: client {self.client[0]}:{self.client[1]}\n")
+        client = self.latch.client
+        assert client is not None
+        self.log.write(f"sitl: client {client[0]}:{client[1]}\n")
         self.log.flush()
         if send_state and self.cfg.sim.mode == "lockstep":
-            self._resend_state()
+            self.outbox.resend_state()
             self._last_sent = time.monotonic()
 
-    def _receive(self, data: bytes, addr: tuple) -> list[tuple[int, Sequence[float], int]]:
-        """One datagram → actuator messages in it (time_usec, controls, mode); nothing from a foreign sender."""
-        self.counters.datagrams += 1
-        if self._loss_in > 0.0 and self._rng_in.random() < self._loss_in:
-            self.counters.lost_actuator += 1
-            return []
-        now = time.monotonic()
-        if self._foreign(addr, now):
-            self._ignore(addr, now)
-            return []
-        r = self._act.parse(data) if self.signing is None else None  # unsigned only: never with signing on
-        if r is None:
-            return self._classify(data, addr, now)
-        admitted = self._admit(addr, now, heartbeat=False)
-        if admitted is None:
-            return []
-        if admitted:
-            self._on_new_client(send_state=False)
-        self.counters.actuator_in += 1
-        v = r[2]
-        return [(v[0], v[2:6], v[18])]
+    def _apply(self, controls: Sequence[float], mode: int) -> None:
+        c = sanitise(controls, self.counters)
+        self.vehicle.set_command(c, bool(mode & ARMED_FLAG))
 
     # -- housekeeping -------------------------------------------------------------
     def status(self, prefix: str = "sitl: status") -> None:
@@ -434,9 +177,9 @@ class SitlServer:
 
     def _housekeeping(self, now: float) -> float:
         """Heartbeat, status line, SIGUSR1; returns the next wall time it is due."""
-        self._read_errors()  # also what a poll that reported only an error left behind
+        self.latch.read_errors()  # also what a poll that reported only an error left behind
         if now >= self._next_hb:
-            self._heartbeat()
+            self.outbox.heartbeat()
             self._next_hb = now + self._hb_period
         if now >= self._next_status:
             self.status()
@@ -487,36 +230,24 @@ class SitlServer:
 
     def _spin_for_answer(self, poll_now: Any, window: float) -> bool:
         """Busy-poll the socket up to `window` s (monotonic); True when a datagram is waiting. An error
-        reported instead (ICMP, IP_RECVERR) is read (`_read_errors`) and the spin goes on."""
+        reported instead (ICMP, IP_RECVERR) is read (`ClientLatch.read_errors`) and the spin goes on."""
         end = time.monotonic() + window
         ready = poll_now(0)
         while time.monotonic() < end:
             if ready:
                 if not ready[0][1] & select.POLLERR:
                     return True
-                self._read_errors()
+                self.latch.read_errors()
             os.sched_yield()  # the daemon may be waiting for this CPU on a busy machine
             ready = poll_now(0)
         return bool(ready)
 
-    def _actuators(self, data: bytes, addr: tuple) -> list[tuple[int, Sequence[float], int]]:
-        """The actuator messages of one datagram; the fast path for one unsigned HIL_ACTUATOR_CONTROLS
-        from the client with no injected loss and signing off."""
-        r = self._act.parse(data) if (addr == self.client and self._fast_in) else None
-        if r is None:
-            return self._receive(data, addr)
-        self.client_seen = time.monotonic()
-        self.counters.datagrams += 1
-        self.counters.actuator_in += 1
-        v = r[2]
-        return [(v[0], v[2:6], v[18])]
-
     def _lockstep_step(self, pace: _Pace) -> None:
         """The answer to the current state came: apply it, integrate one step, pace, send the next state."""
         self._step()
-        state = self._build_state()
+        state = self.outbox.build_state()
         pace.wait(self.vehicle.k, self.counters)
-        self._send(state, state=True)
+        self.outbox.send(state, state=True)
         self._last_sent = time.monotonic()
 
     def _lockstep(self) -> None:
@@ -527,6 +258,8 @@ class SitlServer:
         next_house = self._housekeeping(time.monotonic())
         monotonic = time.monotonic
         counters = self.counters
+        latch = self.latch
+        actuators = self.intake.actuators
         # Wake up at least every `tick` s to resend, heartbeat and check signals.
         tick = min(resend / 2.0, 0.05, self._hb_period / 2.0)
         sock.settimeout(None)
@@ -541,10 +274,10 @@ class SitlServer:
             now = monotonic()
             if now >= next_house or self._usr1:
                 next_house = self._housekeeping(now)
-            if self.client is not None and now - self._last_sent >= resend:
+            if latch.client is not None and now - self._last_sent >= resend:
                 if self._last_sent > -math.inf:
                     counters.resends += 1
-                self._resend_state()
+                self.outbox.resend_state()
                 self._last_sent = now
                 pace.restart(now, veh.k)  # a pause: do not catch up
             if spin > 0.0:  # busy-poll a bounded window first: no cross-process wake-up when the answer is quick
@@ -552,9 +285,9 @@ class SitlServer:
             try:  # blocking, bounded by SO_RCVTIMEO (one syscall per datagram)
                 data, addr = recvfrom(4096)
             except OSError:  # timeout, interrupted, or ICMP port unreachable from a client that went away
-                self._read_errors()
+                self.latch.read_errors()
                 continue
-            for t_us, controls, mode in self._actuators(data, addr):
+            for t_us, controls, mode in actuators(data, addr):
                 if t_us != veh.t_us:
                     counters.stale_actuator += 1
                     continue
@@ -572,9 +305,9 @@ class SitlServer:
             except (BlockingIOError, InterruptedError, TimeoutError):
                 break
             except OSError:  # ICMP port unreachable from a client that went away
-                self._read_errors()
+                self.latch.read_errors()
                 continue
-            acts = self._receive(data, addr)
+            acts = self.intake.receive(data, addr)
             if acts:
                 _, controls, mode = acts[-1]
                 self._apply(controls, mode)
@@ -622,7 +355,7 @@ class SitlServer:
             while veh.k < target_k and not self.stop:
                 self._step()
                 if veh.k % every == 0:
-                    self._send(self._build_state(), state=True)
+                    self.outbox.send(self.outbox.build_state(), state=True)
             # Wait for the next step or an input.
             if paced:
                 due = anchor_wall + (veh.k + 1 - anchor_k) * dt / speed
@@ -630,4 +363,4 @@ class SitlServer:
                 if wait > 0:
                     ev = poll.poll(min(wait, 0.1) * 1000.0)
                     if ev and ev[0][1] & select.POLLERR:
-                        self._read_errors()
+                        self.latch.read_errors()

@@ -15,7 +15,7 @@ on the reported angles and rates; the reported state delayed by `delay_steps`
 steps (its time stamps stay the current sim time); external torque (constant,
 step from `start`, sinusoid from `start`); inertia/drag mismatch; a weakened or
 failed rotor from a given time. (Packet loss per direction is the server's:
-sitl/server.py.)
+sitl/traffic.py.)
 
 The initial state is `initial`'s (sitl/config.py): at rest unless a preset or values say
 otherwise.

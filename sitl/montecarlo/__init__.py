@@ -10,7 +10,10 @@ runs; there is no Python loop over runs.
 
     config.py      the study's strict YAML configuration (MonteCarloConfig, Dist, DRAW_SPECS)
     draws.py       the draws of each batch (seeded by batch and parameter), counter-based noise
-    simulation.py  the batched closed loop, one small object per optional stage; `simulate`
+    simulation.py  the batched closed loop over its stages; `simulate`
+    control_stages.py    the controller side: sensor noise, the law, the delay line
+    actuation_stages.py  eq. (4) allocation, rotor lag
+    plant_stages.py      the true plant, its divergence guard, the metrics
     study.py       run_task, the local engine (work units, process pool), assemble, Study, the progress bar
     report.py      results.npz / .csv, summary.json / .md, plots
     cli.py         `attctl montecarlo` (also `python -m sitl.montecarlo`)

@@ -1,7 +1,8 @@
 """The numba kernels of sitl/montecarlo/compiled.py (imported only when numba is installed and wanted).
 
 Module-level functions, so that numba's on-disk cache (cache=True) serves every process after the first.
-Each mirrors a numpy stage of simulation.py operation for operation; see compiled.py.
+Each mirrors a numpy stage (control_stages.py, actuation_stages.py, plant_stages.py) operation for
+operation; see compiled.py.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Optional compiled kernels of the Monte Carlo loop (numba; `pip install 'attctl[fast]'`).
 
-The pure numpy stages of simulation.py are the reference. These kernels are the same arithmetic —
+The pure numpy stages (control_stages.py, actuation_stages.py, plant_stages.py) are the reference.
+These kernels are the same arithmetic —
 the same IEEE operations in the same order, per run, with no fast-math and no fused multiply-add —
 fused into one loop over the runs of a batch, so that each step's data stays in registers instead of
 making ~20 passes over (B, 3) arrays. Only +, −, ×, ÷, |·|, min/max, comparisons and √ (all

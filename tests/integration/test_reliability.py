@@ -620,10 +620,12 @@ def test_sitl_sigkill_restart_keeps_tlog_and_state_record(tmp_path: Path, harnes
         assert types["HIL_ACTUATOR_CONTROLS"] >= len(rows2) and types["STATUSTEXT"] >= 2
         texts = [x.text for x in msgs2 if x.get_type() == "STATUSTEXT"]
         assert any("FAILSAFE" in s for s in texts) and any("Failsafe cleared" in s for s in texts), texts
-        # idle rotors during the failsafe: the actuator commands sent between the fault and recovery are 0
+        # the last state before the kill was answered once, by its tick: a dead lockstep plant steps no more,
+        # and the state-loss failsafe sends no second command for a state already answered (the restarted
+        # plant's first state, t = 0, is answered by the failsafe-clearing pass)
         t_fault_us = int(round(t_fault * 1e6))
-        idle = [x for x in msgs2 if x.get_type() == "HIL_ACTUATOR_CONTROLS" and x.time_usec == t_fault_us]
-        assert any(max(x.controls[:4]) == 0.0 for x in idle)
+        last = [x for x in msgs if x.get_type() == "HIL_ACTUATOR_CONTROLS" and x.time_usec == t_fault_us]
+        assert len(last) == 1, [x.controls[:4] for x in last]
     finally:
         m.close()
         d.close()

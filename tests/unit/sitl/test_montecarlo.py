@@ -337,7 +337,7 @@ def test_compiled_law_equals_the_array_law_on_hostile_inputs(law):
     from attctl.core.laws import AttitudeState, LawParams, Reference
     from attctl.core.registry import make_law
     from sitl.montecarlo.compiled import KERNELS
-    from sitl.montecarlo.simulation import CompiledPaperLaw
+    from sitl.montecarlo.control_stages import CompiledPaperLaw
 
     if KERNELS is None:
         pytest.skip("compiled kernels switched off")

@@ -14,9 +14,10 @@ import pytest
 from attctl.config.sections import SafetyConfig
 from attctl.mavlink.codec import MAV, FastEncoder, MavCodec
 from attctl.mavlink.signing import SigningState
+from sitl.admission import load_signing_key
 from sitl.config import ConfigError, SitlConfig, load_sitl_config, parse_client
 from sitl.plant import PAPER_X0
-from sitl.server import SitlServer, load_signing_key
+from sitl.server import SitlServer
 from sitl.vehicle import Vehicle
 
 MAX_RATE = SafetyConfig().max_rate  # rad/s: what the daemon accepts from the vehicle

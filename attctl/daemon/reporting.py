@@ -93,6 +93,15 @@ class Reporter:
         rx = self.last.state_received
         return None if rx is None else now - rx
 
+    def uptime(self, now: float) -> float:
+        """The vehicle's time since boot (s) that MAVLink timestamps carry (time_boot_ms, time_usec, TIMESYNC):
+        in lockstep the sim time of the newest tick (the daemon's clock is the simulator's, as in PX4's
+        lockstep SITL: a plant at 0.5× real time gives timestamps at 0.5× the wall clock), else the
+        monotonic time since the daemon started."""
+        if self.lockstep:
+            return self.last.t
+        return now - self.start
+
     def state_timeout(self) -> float:
         """Monotonic age (s) beyond which the vehicle state counts as lost (as the tick decides it)."""
         return self.cfg.safety.lockstep_state_timeout if self.lockstep else self.params.live.state_timeout
@@ -141,7 +150,7 @@ class Reporter:
             self._errors = sum(v for k, v in self.counters().items()
                                if "reject" in k or "refused" in k or "malformed" in k)
         load, errors = self._load, self._errors
-        return Snapshot(now - self.start, self.heartbeat_args(), last.attitude, last.rates, out.ref,
+        return Snapshot(self.uptime(now), self.heartbeat_args(), last.attitude, last.rates, out.ref,
                         out.thrust / self.thrust_max, out.controls, out.torque_cmd, out.torque,
                         healthy=self.status.failsafe is None and has_state, prearm_ok=self._prearm_ok(now),
                         load_permille=load, errors=errors, lyapunov=out.lyapunov)

@@ -127,7 +127,7 @@ class Daemon:
                                        safety.max_rate, self.tick.control_time)
         self.receiver = GcsReceiver(self.gcs, links.sysid, links.compid, commands, self.params, self.events,
                                     on_setpoint, lambda now, mode: self.tick.set_mode(now, mode, "SET_MODE"),
-                                    lambda now: int((now - self.reporter.start) * 1e9), self._tap, log, clock)
+                                    lambda now: int(self.reporter.uptime(now) * 1e9), self._tap, log, clock)
         self.reporter = Reporter(cfg, self.tick.status(), controller.thrust_max, self.params, self.gcs, self.sim,
                                  scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,

@@ -15,8 +15,9 @@ import time
 from collections import Counter
 
 os.environ.setdefault("MAVLINK20", "1")
+import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-from testkit import Harness  # noqa: E402
+from testkit import Harness, recv  # noqa: E402
 
 from attctl import procs  # noqa: E402
 
@@ -85,3 +86,24 @@ def test_one_command_per_state_through_mismatch_and_refused_states(harness: Harn
     text = d.text()
     assert "FAILSAFE sim_step_mismatch" in text and "FAILSAFE state_rejected" in text, text[-3000:]
     assert text.count("Failsafe cleared") >= 2, text[-3000:]
+
+
+@pytest.mark.parametrize("speed", ["0.5", "max"])
+def test_lockstep_timestamps_follow_sim_time(harness: Harness, speed: str) -> None:
+    """In lockstep the daemon's clock is the simulator's: ATTITUDE's time_boot_ms is the sim time of the tick it
+    reports, whatever the plant's speed against the wall clock (on main it followed the wall clock: with the
+    plant at 0.5× real time, time_boot_ms advanced 1.6–2.5 ms per sim ms)."""
+    sitl = harness.sitl(f"sim.speed={speed}", "sim.duration=1.5")
+    gcs = harness.gcs()
+    d = harness.daemon(sitl, gcs, "mode=HOLD", "safety.auto_arm=true")
+    stamps = []
+    end = time.monotonic() + 60
+    while sitl.alive() and time.monotonic() < end:
+        m = recv(gcs, "ATTITUDE", timeout=0.5)
+        if m is not None:
+            stamps.append(m.time_boot_ms)
+    assert sitl.wait(10) == 0, sitl.text()[-1500:]
+    assert len(stamps) > 5, stamps
+    assert max(stamps) <= 1500 + 2, (max(stamps), d.text()[-1500:])  # never ahead of the plant's clock
+    assert max(stamps) >= 1000, stamps[-5:]
+    assert stamps == sorted(stamps)

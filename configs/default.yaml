@@ -69,6 +69,10 @@ links:
   gcs_local_port: 18570
   offboard: udpout:127.0.0.1:14540
   offboard_local_port: 14580
+  bind: 127.0.0.1
+  max_peers: 4
+  peer_timeout: 10.0
+  data_rate: 100000.0
 streams:
   heartbeat: 1.0
   sys_status: 1.0
@@ -94,6 +98,10 @@ telemetry:
   gossip: true
   key_prefix: attctl/{sysid}
   state_hz: 100.0
+  user: null
+  password_file: null
+  users_file: null
+  zenoh_config: null
 record:
   tlog: null
   state_file: null

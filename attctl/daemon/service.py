@@ -375,7 +375,7 @@ class Daemon:
 
 def open_telemetry(cfg: AttctlConfig, sysid: int, config_doc: Callable[[], dict]):  # noqa: ANN201
     """The Zenoh telemetry (an attctl.telemetry.Telemetry, opened), or None when it is off or cannot start (the
-    daemon flies without it, with a warning)."""
+    daemon flies without it, with a warning). ConfigError when a secret file it names is unusable."""
     tc = cfg.telemetry
     if not tc.enabled:
         return None
@@ -384,10 +384,11 @@ def open_telemetry(cfg: AttctlConfig, sysid: int, config_doc: Callable[[], dict]
     except Exception as exc:  # zenoh missing or broken: fly without it
         log(f"warning: telemetry off: {exc}", logging.WARNING)
         return None
-    settings = tm.TelemetrySettings(
-        enabled=True, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
-        multicast_scouting=tc.multicast_scouting, gossip=tc.gossip,
-        key_prefix=tc.key_prefix.format(sysid=sysid), state_hz=tc.state_hz)
+    settings = tm.TelemetrySettings.from_config(tc, sysid)
+    try:  # a password, users or zenoh config file others may read: a config error (exit 2), not "fly without"
+        settings.check_files()
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     try:
         telemetry = tm.Telemetry(settings, log=log)
         telemetry.set_config_provider(config_doc)

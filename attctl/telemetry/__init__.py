@@ -9,7 +9,8 @@ The only package of attctl that imports zenoh (DESIGN.md, "Zenoh telemetry (cont
 - `cli`        the `attctl telemetry` command: subscriber, query, sample formatting, rate table
 - `sinks`      `attctl telemetry --mcap/--foxglove`: bounded inbox from the zenoh callback to the sinks
 - `recording`  the MCAP recorder (`mcap` package) and a reader for files cut short
-- `foxglove_bridge`  the live Foxglove WebSocket server (`foxglove-sdk`)
+- `foxglove_bridge`  the live Foxglove WebSocket server (`websockets`; bounded clients, queues, channels)
+- `limits`     channel and schema bounds shared by the sinks; `terminal`: output safe for a terminal
 - `schemas`    JSON Schemas of the keys (with units) for MCAP channels and Foxglove
 - `layout`     docs/foxglove-layout.json's panels and message paths
 

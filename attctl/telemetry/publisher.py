@@ -9,6 +9,11 @@ Publishing never blocks the tick: `publish_state` decimates and appends the samp
 (`encoding.encode_json`) and `put`s it. Any zenoh failure, in `open()` or later, turns telemetry off with
 a warning ("telemetry off: <reason>") through `log`; it never propagates to the caller.
 
+Authentication and access control (`TelemetrySettings.user/password_file/users_file/zenoh_config`, see
+`session.ZenohSecurity`) are read by `open()`; a refused file turns telemetry off with a warning naming
+it (`check_files()` lets a caller refuse it first). The `<prefix>/config` answer is `redact`ed: no
+password, and none of those files' paths.
+
 With default settings every vehicle on the host is reachable at tcp/127.0.0.1:7447: the first vehicle
 listens there; a later one finds the port in use and connects to it instead (listening on an ephemeral
 loopback port, which gossip advertises to peers that join through the first one), see
@@ -33,9 +38,12 @@ from attctl.telemetry.session import (
     DEFAULT_ENDPOINT,
     JSON_ENCODING,
     MODES,
+    ZenohSecurity,
     declare_json_publisher,
     error_text,
+    mask_secrets,
     open_peer,
+    secure_base,
 )
 
 #: Items the telemetry thread may hold before new ones are dropped (a few seconds of 1 kHz state).
@@ -48,6 +56,9 @@ POLL_S = 0.002
 IDLE_POLLS = 250
 #: Upper bound on close(): flush + undeclare + session close, s.
 CLOSE_TIMEOUT_S = 3.0
+#: Keys whose values a published document never shows (file paths of secrets, passwords): "<redacted>".
+REDACTED_KEYS = frozenset({"password", "password_file", "users_file", "zenoh_config"})
+REDACTED = "<redacted>"
 
 
 # ------------------------------------------------------------------------------------------ settings
@@ -62,7 +73,9 @@ class TelemetrySettings:
     relay for each other, so a peer must be reachable to be seen by peers that learn of it by gossip);
     multicast_scouting: UDP multicast discovery (off: nothing leaves the host unless an endpoint says so);
     gossip: peers tell each other about peers; key_prefix: e.g. "attctl/1";
-    state_hz: state decimation in Hz of the tick time t (0 = publish every call).
+    state_hz: state decimation in Hz of the tick time t (0 = publish every call);
+    user, password_file, users_file, zenoh_config: zenoh authentication and access control from files
+    (`session.ZenohSecurity`; read by `open()`, checked by `check_files()`).
     """
 
     enabled: bool = True
@@ -73,6 +86,31 @@ class TelemetrySettings:
     gossip: bool = True
     key_prefix: str = "attctl/1"
     state_hz: float = 100.0
+    user: str | None = None
+    password_file: str | None = None
+    users_file: str | None = None
+    zenoh_config: str | None = None
+
+    @classmethod
+    def from_config(cls, tc: Any, sysid: int = 1) -> TelemetrySettings:
+        """The settings of a `telemetry` config section (attctl.config.sections.TelemetryConfig), with
+        {sysid} substituted in its key prefix."""
+        return cls(enabled=tc.enabled, mode=tc.mode, listen=tuple(tc.listen), connect=tuple(tc.connect),
+                   multicast_scouting=tc.multicast_scouting, gossip=tc.gossip,
+                   key_prefix=tc.key_prefix.format(sysid=sysid), state_hz=tc.state_hz,
+                   user=getattr(tc, "user", None), password_file=getattr(tc, "password_file", None),
+                   users_file=getattr(tc, "users_file", None), zenoh_config=getattr(tc, "zenoh_config", None))
+
+    @property
+    def security(self) -> ZenohSecurity:
+        """The authentication and access-control settings (config keys telemetry.*)."""
+        return ZenohSecurity(self.user, self.password_file, self.users_file, self.zenoh_config)
+
+    def check_files(self) -> None:
+        """Raise ValueError (session.SecretFileError) naming the setting and the fix when a file the
+        security settings name is missing, malformed or accessible by others; never shows a secret."""
+        if self.enabled:
+            self.security.check()
 
     def __post_init__(self) -> None:
         for name in ("listen", "connect"):
@@ -83,6 +121,10 @@ class TelemetrySettings:
             if not all(isinstance(ep, str) and ep.strip() for ep in value):
                 raise ValueError(f"telemetry.{name}: endpoints must be non-empty strings, got {value!r}")
             object.__setattr__(self, name, value)
+        for name in ("user", "password_file", "users_file", "zenoh_config"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value):
+                raise ValueError(f"telemetry.{name}: expected a non-empty string or null, got {type(value).__name__}")
         if self.mode not in MODES:
             raise ValueError(f"telemetry.mode: {self.mode!r} is not one of {', '.join(MODES)}")
         hz = self.state_hz
@@ -170,8 +212,9 @@ class Telemetry:
 
     def _start(self) -> None:
         s = self.settings
+        base = secure_base(s.security)  # raises naming the setting: "telemetry off: telemetry.password_file: ..."
         self._session, self.endpoints = open_peer(s.mode, s.listen, s.connect, s.multicast_scouting, s.gossip,
-                                                  self._log)
+                                                  self._log, base)
         for suffix in ("state", "loop", "status", "events"):
             self._declare(suffix)
         self._queryable = self._session.declare_queryable(f"{self._prefix}/config", self._on_query)
@@ -185,7 +228,7 @@ class Telemetry:
 
     def _warn(self, msg: str) -> None:
         with contextlib.suppress(Exception):
-            self._log(msg)
+            self._log(mask_secrets(msg))
 
     def _warn_once(self, tag: str, msg: str) -> None:
         if tag not in self._warned:
@@ -386,8 +429,10 @@ class Telemetry:
 
     def _on_query(self, query: Any) -> None:
         """Answer `<prefix>/config` with the provider's dict (or an error reply); never raises."""
+        fn = self._config_fn
+        hide = self.settings.security.files()
         try:
-            answer_config(query, f"{self._prefix}/config", self._config_fn)
+            answer_config(query, f"{self._prefix}/config", None if fn is None else lambda: redact(fn(), hide))
         except Exception as exc:
             self._warn_once("query", f"telemetry: answering a config query failed: {exc}")
 
@@ -408,6 +453,19 @@ def _close_at_exit(ref: weakref.ReferenceType[Telemetry]) -> None:
     tel = ref()
     if tel is not None:
         tel.close()
+
+
+def redact(doc: Any, hide: tuple[str, ...] = ()) -> Any:
+    """A copy of `doc` fit to publish: the value of every key in REDACTED_KEYS (unless null) and every
+    string that contains one of `hide` (the secret files' paths) or a password this process read become
+    "<redacted>"."""
+    if isinstance(doc, dict):
+        return {k: (REDACTED if k in REDACTED_KEYS and v is not None else redact(v, hide)) for k, v in doc.items()}
+    if isinstance(doc, (list, tuple)):
+        return [redact(v, hide) for v in doc]
+    if isinstance(doc, str):
+        return REDACTED if any(h in doc for h in hide) or mask_secrets(doc) != doc else doc
+    return doc
 
 
 def answer_config(query: Any, key: str, fn: Callable[[], dict] | None) -> None:

@@ -6,6 +6,14 @@ declaring a JSON publisher, reading back the locators a session really listens o
 without zenoh's Rust source locations. Everything else in the package handles zenoh objects only through
 their methods (`put`, `get`, `declare_subscriber`, ...).
 
+Access control and authentication (`ZenohSecurity`, from files only): zenoh's own user/password
+authentication (`transport.auth.usrpwd`: the user this session presents, its password read from a private
+file, and the dictionary of users it accepts from peers that connect to it) and any further zenoh
+settings from a JSON5 file (`access_control`, `transport.link.tls`, ...) merged under attctl's own
+(`zenoh_config_json(..., base=secure_base(security))`). A file that holds a secret must not be
+accessible by group or others (as ssh refuses such a key): `SecretFileError` names the file and the
+`chmod` that fixes it. Passwords read here are kept out of error texts (`error_text` masks them).
+
 Bound ports: a listen endpoint with port 0 gets an OS-chosen port. zenoh-python (1.x) has no
 `SessionInfo.locators()`, so a session that listens has its admin space enabled, read-only, and
 `listen_locators` asks it (`@/<zid>/<mode>`, answered in-process) for the locators it listens on, with
@@ -16,8 +24,11 @@ it is connected to and link state; nothing is writable); gossip already tells th
 from __future__ import annotations
 
 import json
+import os
 import re
-from collections.abc import Callable, Sequence
+import stat
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 try:
@@ -39,6 +50,239 @@ MODES = ("peer", "client")
 LOCATORS_TIMEOUT_S = 5.0
 
 
+#: Upper bounds on the files read here, bytes (a password, a dictionary of users, a zenoh configuration).
+PASSWORD_FILE_MAX = 4096
+USERS_FILE_MAX = 1 << 20
+ZENOH_CONFIG_MAX = 1 << 20
+#: What replaces a secret in an error text.
+MASK = "***"
+#: Settings attctl writes over a `base` configuration (`zenoh_config_json`), as zenoh config paths.
+OWN_KEYS = ("mode", "listen/endpoints", "connect/endpoints", "scouting/multicast/enabled", "scouting/gossip/enabled")
+#: Secrets a zenoh configuration may hold inline; attctl refuses them there (they belong in private files).
+INLINE_SECRETS = ("transport/auth/usrpwd/password", "transport/auth/pubkey/private_key_pem",
+                  "transport/link/tls/listen_private_key_base64", "transport/link/tls/connect_private_key_base64")
+#: Files a zenoh configuration may name that hold secrets: they must be private like the password file.
+SECRET_PATHS = ("transport/auth/usrpwd/dictionary_file", "transport/auth/pubkey/private_key_file",
+                "transport/link/tls/listen_private_key", "transport/link/tls/connect_private_key")
+_USER_RE = re.compile(r"[^\s:;,=#\x00-\x1f\x7f]{1,64}")
+#: Shortest password accepted for this process's own user (zenoh's challenge can be guessed offline).
+PASSWORD_MIN = 8
+#: Every password read by this process (`read_password`, `check_users_file`; PASSWORD_MIN characters or
+#: more, so that masking never eats common words): masked in error texts and published documents.
+_SECRETS: set[str] = set()
+
+
+class SecretFileError(ValueError):
+    """A file that should hold a secret is missing, unreadable, malformed or readable by others; the
+    message names the file (never its content) and what fixes it."""
+
+
+@dataclass(frozen=True)
+class ZenohSecurity:
+    """Zenoh authentication and access control, all from files (nothing secret on a command line).
+
+    user: the name this session authenticates as when it connects (`transport.auth.usrpwd.user`; needs
+    password_file); password_file: a private file whose first line is that user's password; users_file:
+    a private file of `user:password` lines, the peers allowed to connect to this session (zenoh's
+    `dictionary_file`: with one, a peer that does not authenticate is refused); zenoh_config: a zenoh
+    JSON5 configuration merged under attctl's own settings (e.g. `access_control`, `transport.link.tls`;
+    attctl's mode, endpoints and scouting win, and it must not hold a password or a private key inline).
+    Each `what_*` names the setting in messages (a config key or a command-line option).
+    """
+
+    user: str | None = None
+    password_file: str | None = None
+    users_file: str | None = None
+    zenoh_config: str | None = None
+    what_user: str = "telemetry.user"
+    what_password_file: str = "telemetry.password_file"
+    what_users_file: str = "telemetry.users_file"
+    what_zenoh_config: str = "telemetry.zenoh_config"
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any of the settings is given."""
+        return any((self.user, self.password_file, self.users_file, self.zenoh_config))
+
+    def files(self) -> tuple[str, ...]:
+        """The paths given (what a published document must not show)."""
+        return tuple(p for p in (self.password_file, self.users_file, self.zenoh_config) if p)
+
+    def check(self) -> None:
+        """Raise SecretFileError (or ValueError) for settings that cannot work: a user without a password
+        file or the reverse, a malformed user name, or any file `secure_base` would refuse. Reads the
+        files; never shows a secret."""
+        secure_base(self)
+
+
+def check_private_file(path: str, what: str, limit: int) -> os.stat_result:
+    """The stat of `path` if it may hold a secret: a regular file of at most `limit` bytes that neither
+    group nor others may read, write or execute (as ssh requires of a private key). SecretFileError
+    otherwise, naming the file and the fix."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SecretFileError(f"{what}: {path} is not a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise SecretFileError(f"{what}: permissions {mode:04o} for {path} are too open: it holds a secret, so "
+                              f"group and others must have no access to it; run: chmod 600 {path}")
+    if st.st_size > limit:
+        raise SecretFileError(f"{what}: {path} is larger than {limit} bytes")
+    return st
+
+
+def _read_limited(path: str, what: str, limit: int) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except OSError as exc:
+        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
+    if len(data) > limit:
+        raise SecretFileError(f"{what}: {path} is larger than {limit} bytes")
+    return data
+
+
+def read_password(path: str, what: str = "telemetry.password_file") -> str:
+    """The password held by the private file `path` (its first line, without the line end). Refused
+    (SecretFileError, naming the file, never the content): a file group or others may access, an empty
+    first line, leading or trailing blanks (zenoh's dictionaries trim them), control characters, fewer
+    than PASSWORD_MIN characters. The password is remembered so that `error_text` masks it."""
+    check_private_file(path, what, PASSWORD_FILE_MAX)
+    try:
+        text = _read_limited(path, what, PASSWORD_FILE_MAX).decode("utf-8")
+    except UnicodeDecodeError:
+        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
+    line = text.split("\n", 1)[0].rstrip("\r")
+    if not line:
+        raise SecretFileError(f"{what}: the first line of {path} is empty (it must hold the password)")
+    if line != line.strip():
+        raise SecretFileError(f"{what}: the password in {path} starts or ends with a blank (zenoh trims them)")
+    if any(ord(c) < 32 or 0x7F <= ord(c) <= 0x9F for c in line):
+        raise SecretFileError(f"{what}: the password in {path} holds a control character")
+    if len(line) < PASSWORD_MIN:
+        raise SecretFileError(f"{what}: the password in {path} is shorter than {PASSWORD_MIN} characters (make "
+                              "one with: openssl rand -hex 16)")
+    _SECRETS.add(line)
+    return line
+
+
+def check_users_file(path: str, what: str = "telemetry.users_file") -> int:
+    """The number of users in the private dictionary file `path` (`user:password` per non-blank line, as
+    zenoh reads its `dictionary_file`). SecretFileError for a file others may access, or a line that is not
+    `user:password` (named by its number, never its content)."""
+    check_private_file(path, what, USERS_FILE_MAX)
+    try:
+        text = _read_limited(path, what, USERS_FILE_MAX).decode("utf-8")
+    except UnicodeDecodeError:
+        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
+    users = 0
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        user, colon, password = line.partition(":")
+        if not colon or not _USER_RE.fullmatch(user.strip()) or not password.strip():
+            raise SecretFileError(f"{what}: line {n} of {path} is not 'user:password'")
+        if len(password.strip()) >= PASSWORD_MIN:
+            _SECRETS.add(password.strip())
+        users += 1
+    if not users:
+        raise SecretFileError(f"{what}: {path} names no user (one 'user:password' per line)")
+    return users
+
+
+def _get(doc: Mapping[str, Any], path: str) -> Any:
+    node: Any = doc
+    for part in path.split("/"):
+        if not isinstance(node, Mapping):
+            return None
+        node = node.get(part)
+    return node
+
+
+def _put(doc: dict[str, Any], path: str, value: Any) -> None:
+    parts = path.split("/")
+    node = doc
+    for part in parts[:-1]:
+        nxt = node.get(part)
+        if not isinstance(nxt, dict):
+            nxt = node[part] = {}
+        node = nxt
+    node[parts[-1]] = value
+
+
+def read_zenoh_config(path: str, what: str = "telemetry.zenoh_config") -> dict[str, Any]:
+    """The zenoh configuration in the JSON5 file `path`, as zenoh reads it (every field, defaults
+    filled in). Refused (SecretFileError): a file group or others may write (they could rewrite the
+    access control), one that holds a password or a private key inline (put those in private files), one
+    naming a dictionary or private-key file that others may access, or what zenoh rejects."""
+    _require()
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SecretFileError(f"{what}: {path} is not a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o022:
+        raise SecretFileError(f"{what}: permissions {mode:04o} for {path} are too open: group or others may "
+                              f"change the access control; run: chmod go-w {path}")
+    try:
+        text = _read_limited(path, what, ZENOH_CONFIG_MAX).decode("utf-8")
+    except UnicodeDecodeError:
+        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
+    try:
+        doc = json.loads(str(zenoh.Config.from_json5(text)))
+    except Exception as exc:
+        raise SecretFileError(f"{what}: zenoh rejects {path}: {_parse_error(str(exc))}") from None
+    for key in INLINE_SECRETS:
+        if _get(doc, key) not in (None, ""):
+            raise SecretFileError(f"{what}: {path} holds {key.replace('/', '.')} inline: keep secrets in private "
+                                  "files (telemetry.password_file, a key file) instead")
+    for key in SECRET_PATHS:
+        named = _get(doc, key)
+        if named:
+            check_private_file(str(named), f"{what} ({key.replace('/', '.')})", USERS_FILE_MAX)
+    return doc
+
+
+def _parse_error(message: str) -> str:
+    """A zenoh parse error without the source line it quotes (which may hold a secret): its position and
+    what was expected ("line 3, column 5: expected boolean or null"), or the message when it quotes none."""
+    where = re.search(r"-->\s*(\d+):(\d+)", message)
+    if not where:
+        return error_text(message)
+    expected = [ln.strip()[1:].strip() for ln in message.splitlines() if ln.strip().startswith("= ")]
+    return f"line {where.group(1)}, column {where.group(2)}: {'; '.join(expected) or 'syntax error'}"
+
+
+def secure_base(security: ZenohSecurity | None) -> dict[str, Any] | None:
+    """The zenoh configuration `security` asks for, as a `base` for `zenoh_config_json` (None when it
+    asks for nothing): the zenoh_config file's settings, then the user, its password (read from
+    password_file, held only in the returned dict) and the users_file as `transport.auth.usrpwd`. Raises
+    SecretFileError / ValueError naming the setting (see `read_password`, `check_users_file`,
+    `read_zenoh_config`)."""
+    if security is None or not security.enabled:
+        return None
+    s = security
+    if bool(s.user) != bool(s.password_file):
+        given, missing = ((s.what_user, s.what_password_file) if s.user else (s.what_password_file, s.what_user))
+        raise ValueError(f"{given} needs {missing} (zenoh authenticates a user with its password)")
+    if s.user and not _USER_RE.fullmatch(s.user):
+        raise ValueError(f"{s.what_user}: {s.user!r} is not a user name (1-64 characters, no blanks, ':', ';', "
+                         "',', '=', '#' or control characters)")
+    doc = read_zenoh_config(s.zenoh_config, s.what_zenoh_config) if s.zenoh_config else {}
+    if s.user and s.password_file:
+        _put(doc, "transport/auth/usrpwd/user", s.user)
+        _put(doc, "transport/auth/usrpwd/password", read_password(s.password_file, s.what_password_file))
+    if s.users_file:
+        check_users_file(s.users_file, s.what_users_file)
+        _put(doc, "transport/auth/usrpwd/dictionary_file", os.path.abspath(s.users_file))
+    return doc
+
+
 def zenoh_missing() -> str:
     """Why zenoh cannot be used ("" when it can)."""
     if zenoh is None:
@@ -47,27 +291,38 @@ def zenoh_missing() -> str:
 
 
 def zenoh_config_json(mode: str, listen: Sequence[str], connect: Sequence[str], multicast_scouting: bool,
-                      gossip: bool) -> str:
-    """The zenoh JSON5 configuration for these settings (client mode never listens).
+                      gossip: bool, base: Mapping[str, Any] | None = None) -> str:
+    """The zenoh JSON5 configuration for these settings (client mode never listens), written over `base`
+    (a zenoh configuration as a dict, e.g. `secure_base(security)`: access control, authentication, TLS).
 
     A configuration that listens also enables the admin space, read-only, so that `listen_locators` can
-    tell which ports the session got (see the module docstring)."""
+    tell which ports the session got (see the module docstring). With a password in `base` the returned
+    text holds it: hand it to zenoh, never to a log."""
     listen = list(listen) if mode == "peer" else []
-    doc: dict[str, Any] = {
-        "mode": mode,
-        "listen": {"endpoints": listen},
-        "connect": {"endpoints": list(connect)},
-        "scouting": {"multicast": {"enabled": bool(multicast_scouting)}, "gossip": {"enabled": bool(gossip)}},
-    }
+    doc: dict[str, Any] = json.loads(json.dumps(base)) if base else {}
+    for key, value in zip(OWN_KEYS, (mode, listen, list(connect), bool(multicast_scouting), bool(gossip)),
+                          strict=True):
+        _put(doc, key, value)
     if listen:
-        doc["adminspace"] = {"enabled": True, "permissions": {"read": True, "write": False}}
+        _put(doc, "adminspace/enabled", True)
+        _put(doc, "adminspace/permissions", {"read": True, "write": False})
     return json.dumps(doc)
 
 
-def error_text(exc: BaseException) -> str:
-    """The error text without zenoh's Rust source locations (" at /root/.cargo/...rs:61.")."""
+def error_text(exc: BaseException | str) -> str:
+    """The error text without zenoh's Rust source locations (" at /root/.cargo/...rs:61.") and with every
+    password this process read (`read_password`, `check_users_file`) masked as "***"."""
     text = re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", str(exc))
-    return re.sub(r"\s+", " ", text).strip() or type(exc).__name__
+    text = re.sub(r"\s+", " ", text).strip() or type(exc).__name__
+    return mask_secrets(text)
+
+
+def mask_secrets(text: str) -> str:
+    """`text` with every password this process read replaced by "***"."""
+    for secret in sorted(_SECRETS, key=len, reverse=True):
+        if secret and secret in text:
+            text = text.replace(secret, MASK)
+    return text
 
 
 def address_in_use(message: str) -> bool:
@@ -129,7 +384,8 @@ def listen_locators(session: Any, mode: str, timeout: float = LOCATORS_TIMEOUT_S
 
 
 def open_peer(mode: str, listen: Sequence[str], connect: Sequence[str], multicast_scouting: bool, gossip: bool,
-              log: Callable[[str], None]) -> tuple[Any, dict[str, list[str]]]:
+              log: Callable[[str], None],
+              base: Mapping[str, Any] | None = None) -> tuple[Any, dict[str, list[str]]]:
     """Open the publisher's session; returns (session, {"listen": [...], "connect": [...]}): the locators
     it really listens on (`listen_locators`: bound ports, never port 0) and the endpoints it connects to.
 
@@ -137,7 +393,7 @@ def open_peer(mode: str, listen: Sequence[str], connect: Sequence[str], multicas
     and its address with port 0 listened on (said once through `log`); an empty listen list means an
     OS-chosen loopback port, since zenoh peers do not relay for one another: a peer that does not listen
     is invisible to the peers that learn of it by gossip (e.g. `attctl telemetry` connecting to the first
-    vehicle). Raises on any other failure.
+    vehicle). `base`: see `zenoh_config_json`. Raises on any other failure.
     """
     _require()
     asked = list(listen)
@@ -147,7 +403,7 @@ def open_peer(mode: str, listen: Sequence[str], connect: Sequence[str], multicas
     connect = list(connect)
     for _attempt in range(len(listen) + 1):
         try:
-            session = open_session(zenoh_config_json(mode, listen, connect, multicast_scouting, gossip))
+            session = open_session(zenoh_config_json(mode, listen, connect, multicast_scouting, gossip, base))
         except Exception as exc:
             msg = str(exc)
             if not (listen and address_in_use(msg)):

@@ -7,6 +7,18 @@ instead (`sinks`; the mcap and foxglove extras). Exit 0 on Ctrl-C / SIGTERM / --
 `attctl.telemetry.session` (peer mode, multicast scouting off by default, connecting to
 tcp/127.0.0.1:7447 where every vehicle of the host is reachable).
 
+Nothing from the wire reaches the terminal raw: every key and payload printed goes through
+`terminal.safe_text` (control characters and ESC sequences shown as `\u001b`-style escapes), one sample
+per line of at most `terminal.LINE_MAX` characters. The subscriber hands samples from the zenoh callback
+to a bounded inbox (`sinks.Inbox`, drop="oldest": when stdout does not keep up, the oldest waiting samples
+are dropped and counted, with one warning; the newest are printed), so a blocked stdout cannot grow its
+memory; the rate table keeps bounded state per key and at most `limits.MAX_CHANNELS` keys.
+
+Authentication (zenoh's user/password, `--user` + `--password-file`, `--users-file` when listening) and
+any other zenoh settings (`--zenoh-config FILE`: access control, TLS) come from files: see
+`attctl.telemetry.session.ZenohSecurity`. A file holding a secret that group or others may access is
+refused (exit 2, naming the file and the chmod that fixes it).
+
 Once subscribed (subscriber, --mcap, --foxglove), a machine-readable line goes to stderr, like the
 daemon's and the SITL's: `attctl telemetry: ready {"key": ..., "zenoh_listen": [...], "zenoh_connect":
 [...]}` (plus "foxglove": the ws:// URL, "mcap": the file, when serving / recording). `zenoh_listen` holds
@@ -21,27 +33,35 @@ import contextlib
 import json
 import math
 import os
-import queue
 import signal
 import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from attctl.telemetry.session import (
     DEFAULT_ENDPOINT,
     MODES,
+    ZenohSecurity,
     address_in_use,
     check_config,
     check_key_expr,
     error_text,
     listen_locators,
     open_session,
+    secure_base,
     zenoh_config_json,
     zenoh_missing,
 )
+from attctl.telemetry.tool.limits import MAX_CHANNELS
+from attctl.telemetry.tool.sinks import MAX_CLIENTS, Inbox, subscribe_into
+from attctl.telemetry.tool.terminal import LINE_MAX, safe_text
+
+#: The plain subscriber's inbox: samples and bytes held while stdout is slow (then the oldest go).
+PRINT_INBOX_MAX = 2048
+PRINT_INBOX_BYTES = 4 << 20
+#: Replies printed for one --query at most.
+MAX_REPLIES = 1000
 
 # ------------------------------------------------------------------------------------------- format
 
@@ -72,7 +92,13 @@ def _compact(v: Any, limit: int = 160) -> str:
 
 
 def format_sample(key: str, payload: Any) -> str:
-    """One readable line for a telemetry sample (state, loop, status, events; compact JSON otherwise)."""
+    """One readable line for a telemetry sample (state, loop, status, events; compact JSON otherwise),
+    safe for a terminal (`terminal.safe_text`: no control character or ESC sequence from the wire, at
+    most LINE_MAX characters)."""
+    return safe_text(_format(key, payload), LINE_MAX)
+
+
+def _format(key: str, payload: Any) -> str:
     kind = key.rsplit("/", 1)[-1]
     if not isinstance(payload, dict):
         return f"{key} {_compact(payload)}"
@@ -109,36 +135,68 @@ def format_sample(key: str, payload: Any) -> str:
 
 
 class RateTable:
-    """Per-key message rates over a sliding window of arrival times (like `ros2 topic hz`)."""
+    """Per-key message rates over a sliding window of arrivals (like `ros2 topic hz`), in bounded memory.
 
-    def __init__(self, window_s: float = 10.0) -> None:
+    Arrivals are kept per key as buckets of BUCKET_S seconds (count, first and last arrival, shortest and
+    longest gap): at most window_s / BUCKET_S + 1 buckets per key whatever the rate, and at most
+    `max_keys` keys; samples of further keys are only counted (`other`, shown as one row)."""
+
+    BUCKET_S = 0.1
+
+    def __init__(self, window_s: float = 10.0, max_keys: int = MAX_CHANNELS) -> None:
         self.window_s = window_s
-        self.arrivals: dict[str, collections.deque[float]] = {}
+        self.max_keys = int(max_keys)
+        self.buckets: dict[str, collections.deque[list[float]]] = {}
+        self.last: dict[str, float] = {}
         self.totals: dict[str, int] = {}
+        self.other = 0
 
     def add(self, key: str, now: float) -> None:
-        d = self.arrivals.setdefault(key, collections.deque())
-        d.append(now)
+        """One arrival of `key` at `now` (s)."""
+        if key not in self.totals and len(self.totals) >= self.max_keys:
+            self.other += 1
+            return
+        d = self.buckets.setdefault(key, collections.deque())
+        prev = self.last.get(key)
+        gap = now - prev if prev is not None else math.nan
+        idx = math.floor(now / self.BUCKET_S)
+        if d and d[-1][0] == idx:
+            b = d[-1]
+            b[1] += 1
+            b[3] = now
+            if gap == gap:
+                b[4] = min(b[4], gap)
+                b[5] = max(b[5], gap)
+        else:
+            d.append([idx, 1, now, now, gap if gap == gap else math.inf, gap if gap == gap else -math.inf])
+        self.last[key] = now
         self.totals[key] = self.totals.get(key, 0) + 1
-        while d and now - d[0] > self.window_s:
+        self._prune(d, now)
+
+    def _prune(self, d: collections.deque[list[float]], now: float) -> None:
+        while d and now - d[0][3] > self.window_s:
             d.popleft()
 
+    def _row(self, key: str, now: float) -> str:
+        d = self.buckets[key]
+        self._prune(d, now)
+        n = sum(int(b[1]) for b in d)
+        last_s = sum(int(b[1]) for b in d if now - b[3] <= 1.0)
+        gaps = [g for b in d for g in (b[4], b[5]) if math.isfinite(g)]
+        if n >= 2 and gaps:
+            span = d[-1][3] - d[0][2]
+            avg = (n - 1) / span if span > 0 else math.inf
+            avg_s, mn, mx = f"{avg:9.1f}", f"{min(gaps) * 1e3:8.2f}", f"{max(gaps) * 1e3:8.2f}"
+        else:
+            avg_s, mn, mx = f"{'-':>9}", f"{'-':>8}", f"{'-':>8}"
+        return f"{safe_text(key, 120):<32} {last_s:9d} {avg_s} {mn} {mx} {self.totals[key]:9d}"
+
     def render(self, now: float) -> str:
+        """The table: one row per key, sorted; keys and everything else safe for a terminal."""
         rows = [f"{'key':<32} {'rate_hz':>9} {'avg_hz':>9} {'min_ms':>8} {'max_ms':>8} {'count':>9}"]
-        for key in sorted(self.totals):
-            d = self.arrivals[key]
-            while d and now - d[0] > self.window_s:
-                d.popleft()
-            last_s = sum(1 for x in d if now - x <= 1.0)
-            if len(d) >= 2:
-                span = d[-1] - d[0]
-                avg = (len(d) - 1) / span if span > 0 else math.inf
-                gaps = np.diff(np.fromiter(d, float)) * 1e3
-                mn, mx = f"{gaps.min():8.2f}", f"{gaps.max():8.2f}"
-                avg_s = f"{avg:9.1f}"
-            else:
-                avg_s, mn, mx = f"{'-':>9}", f"{'-':>8}", f"{'-':>8}"
-            rows.append(f"{key:<32} {last_s:9d} {avg_s} {mn} {mx} {self.totals[key]:9d}")
+        rows += [self._row(key, now) for key in sorted(self.totals)]
+        if self.other:
+            rows.append(f"(+{self.other} samples of keys beyond the first {self.max_keys})")
         if not self.totals:
             rows.append("(no samples yet)")
         return "\n".join(rows)
@@ -171,6 +229,22 @@ def _parser() -> argparse.ArgumentParser:
                      help="WebSocket port (default 8765; 0 = any free port, printed on the ready line)")
     rec.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
                      help="address the WebSocket server binds (default 127.0.0.1)")
+    rec.add_argument("--foxglove-max-clients", type=int, default=MAX_CLIENTS, metavar="N",
+                     help=f"Foxglove clients served at once (default {MAX_CLIENTS}; more are refused)")
+    rec.add_argument("--max-channels", type=int, default=MAX_CHANNELS, metavar="N",
+                     help=f"keys given an MCAP / Foxglove channel (default {MAX_CHANNELS}; samples of further "
+                          "keys are dropped and counted)")
+    sec = p.add_argument_group("authentication and access control (zenoh's own; secrets from private files only)")
+    sec.add_argument("--user", metavar="NAME", help="zenoh user to authenticate as (needs --password-file)")
+    sec.add_argument("--password-file", metavar="FILE",
+                     help="file whose first line is that user's password; refused if group or others may "
+                          "access it (chmod 600)")
+    sec.add_argument("--users-file", metavar="FILE",
+                     help="'user:password' lines: the peers allowed to connect when this listens (zenoh's "
+                          "dictionary_file); private like --password-file")
+    sec.add_argument("--zenoh-config", metavar="FILE",
+                     help="zenoh JSON5 configuration merged under these options (access_control, "
+                          "transport.link.tls, ...); no inline password or private key")
     p.add_argument("--connect", nargs="+", action="extend", default=[], metavar="EP",
                    help=f"endpoint(s) to connect to (default {DEFAULT_ENDPOINT} unless --listen is given)")
     p.add_argument("--listen", nargs="+", action="extend", default=[], metavar="EP",
@@ -225,7 +299,16 @@ def _usage_error(args: argparse.Namespace) -> tuple[int, str]:
         return 2, f"invalid key expression {selector!r}: {exc}"
     if args.listen and args.mode == "client":
         return 2, "--listen needs --mode peer (a client does not listen)"
+    if args.max_channels < 1 or args.foxglove_max_clients < 1:
+        return 2, "--max-channels and --foxglove-max-clients must be >= 1"
     return 0, ""
+
+
+def _security(args: argparse.Namespace) -> ZenohSecurity:
+    """The authentication and access-control options, named as on the command line in messages."""
+    return ZenohSecurity(args.user, args.password_file, args.users_file, args.zenoh_config, what_user="--user",
+                         what_password_file="--password-file", what_users_file="--users-file",
+                         what_zenoh_config="--zenoh-config")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -238,7 +321,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return code
     connect = args.connect or ([] if args.listen else [DEFAULT_ENDPOINT])
     try:
-        cfg_json = zenoh_config_json(args.mode, args.listen, connect, args.multicast, True)
+        base = secure_base(_security(args))
+    except ValueError as exc:  # SecretFileError included: names the file and the fix, never a secret
+        print(f"attctl telemetry: {error_text(exc)}", file=err)
+        return 2
+    try:
+        cfg_json = zenoh_config_json(args.mode, args.listen, connect, args.multicast, True, base)
         check_config(cfg_json)
     except Exception as exc:
         print(f"attctl telemetry: bad endpoint or setting: {error_text(exc)}", file=err)
@@ -271,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except Exception as exc:
-        print(f"attctl telemetry: {error_text(exc)}", file=err)
+        print(f"attctl telemetry: {safe_text(error_text(exc), LINE_MAX)}", file=err)
         return 1
     finally:
         if session is not None:
@@ -299,7 +387,8 @@ def _run_sinks(session: Any, args: argparse.Namespace, deadline: float, ready_do
 
     with sinks.StopFlag() as stop:  # from here on SIGINT/SIGTERM end the loop instead of raising
         opened, ready = sinks.open_sinks(args.mcap, args.foxglove, args.foxglove_host, args.foxglove_port,
-                                         args.key)
+                                         args.key, max_channels=args.max_channels,
+                                         max_clients=args.foxglove_max_clients)
         from attctl.telemetry.tool.foxglove_bridge import FoxgloveBridge
         from attctl.telemetry.tool.recording import McapRecorder
 
@@ -336,12 +425,16 @@ def _run_query(session: Any, selector: str, deadline: float) -> int:
     while True:
         ok_n = err_n = 0
         for reply in session.get(selector, timeout=max(0.1, min(2.0, end - time.monotonic()))):
+            if ok_n + err_n >= MAX_REPLIES:
+                print(f"attctl telemetry: more than {MAX_REPLIES} replies: the rest ignored", file=sys.stderr)
+                break
             ok = reply.ok
             if ok is not None:
                 print(_json_line(str(ok.key_expr), ok.payload.to_bytes()), flush=True)
                 ok_n += 1
             else:
-                print(f"attctl telemetry: error reply: {reply.err.payload.to_string()}", file=sys.stderr)
+                text = safe_text(reply.err.payload.to_bytes().decode("utf-8", "replace"), LINE_MAX)
+                print(f"attctl telemetry: error reply: {text}", file=sys.stderr)
                 err_n += 1
         if ok_n or err_n:
             return 0 if ok_n else 1
@@ -352,24 +445,25 @@ def _run_query(session: Any, selector: str, deadline: float) -> int:
 
 
 def _json_line(key: str, raw: bytes) -> str:
+    """{"key": ..., "payload": <the payload's JSON>} on one line (a payload that is not JSON is carried as
+    a string), with every unsafe character as a JSON escape: the line means the same and cannot drive a
+    terminal (`terminal.safe_text`)."""
     text = raw.decode("utf-8", "replace")
     try:
         json.loads(text)
     except ValueError:
         text = json.dumps(text)  # not JSON: carry it as a string
-    return '{"key":' + json.dumps(key) + ',"payload":' + text + "}"
+    return safe_text('{"key":' + json.dumps(key) + ',"payload":' + text + "}")
 
 
 def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float, ready_doc: dict) -> int:
-    inbox: queue.SimpleQueue[tuple[float, str, bytes]] = queue.SimpleQueue()
-
-    def on_sample(sample: Any) -> None:
-        with contextlib.suppress(Exception):
-            inbox.put((time.monotonic(), str(sample.key_expr), sample.payload.to_bytes()))
-
-    sub = session.declare_subscriber(args.key, on_sample)
+    """Print (or tabulate) every sample until a stop. The zenoh callback only offers samples to a bounded
+    inbox that drops the oldest when full: a slow or blocked stdout costs samples (counted, one warning,
+    the total on stderr at the end), never memory."""
+    inbox = Inbox(PRINT_INBOX_MAX, PRINT_INBOX_BYTES, drop="oldest")
+    sub = subscribe_into(session, args.key, inbox)
     print_ready(ready_doc)
-    table = RateTable() if args.rate else None
+    table = RateTable(max_keys=args.max_channels) if args.rate else None
     tty = sys.stdout.isatty()
     next_table = time.monotonic() + 1.0
     received = 0
@@ -379,16 +473,19 @@ def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float, rea
             if now >= deadline:
                 break
             if table is not None and now >= next_table:
-                _print_table(table, now, tty)
+                _print_table(table, time.time(), tty)
                 next_table = now + 1.0
             wait = min(deadline - now, next_table - now if table is not None else 0.5)
-            try:
-                arrived, key, raw = inbox.get(timeout=max(0.0, wait))
-            except queue.Empty:
+            item = inbox.get(max(0.0, wait))
+            said = inbox.warning()
+            if said:
+                print(f"attctl telemetry: {said}", file=sys.stderr, flush=True)
+            if item is None:
                 continue
+            arrived_ns, key, raw = item
             received += 1
             if table is not None:
-                table.add(key, arrived)
+                table.add(key, arrived_ns / 1e9)  # receive time (Unix s), stamped in the callback
             elif args.json:
                 print(_json_line(key, raw), flush=True)
             else:
@@ -399,11 +496,15 @@ def _run_subscriber(session: Any, args: argparse.Namespace, deadline: float, rea
                 print(format_sample(key, payload), flush=True)
             if args.count is not None and received >= args.count:
                 break
-    finally:
+    finally:  # also on Ctrl-C / SIGTERM (raised here, possibly inside a blocked print)
         with contextlib.suppress(Exception):
             sub.undeclare()
+        lost = inbox.lost_text()
+        if lost:
+            with contextlib.suppress(Exception):
+                print(f"attctl telemetry: {received} samples{lost}", file=sys.stderr, flush=True)
     if table is not None:
-        _print_table(table, time.monotonic(), tty)
+        _print_table(table, time.time(), tty)
     return 0
 
 

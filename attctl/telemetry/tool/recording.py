@@ -13,6 +13,10 @@ Times (MCAP's are uint64 nanoseconds):
   names its publish-time clock.
 - sequence = the state's `seq` (mod 2³²); a per-channel counter for the other keys.
 
+Bounds (`limits`): at most `max_channels` keys get a channel (MAX_CHANNELS, 256): samples of further
+keys are dropped and counted, with one warning; an inferred schema larger than SCHEMA_MAX_BYTES is
+replaced by an open object schema.
+
 Crash safety: messages are gathered in chunks (zstd) of at most `chunk_size` bytes and a chunk is closed
 at least every `flush_s` seconds; the file is written unbuffered, so everything up to the last closed
 chunk is in the kernel's hands at once. A recorder killed with SIGKILL leaves a file without summary or
@@ -26,11 +30,13 @@ import io
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from attctl.telemetry.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, kind_of, schema_bytes, schema_for
+from attctl.telemetry.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, kind_of
+from attctl.telemetry.tool.limits import MAX_CHANNELS, ChannelCap, channel_schema
+from attctl.telemetry.tool.terminal import warn as _stderr_warn
 
 #: Target uncompressed chunk size, bytes (about a second of 1 kHz state).
 CHUNK_SIZE = 512 * 1024
@@ -84,7 +90,8 @@ class McapRecorder:
     """Records telemetry samples into an MCAP file (module docstring). Not thread-safe: one writer thread."""
 
     def __init__(self, path: str | os.PathLike[str], chunk_size: int = CHUNK_SIZE, flush_s: float = FLUSH_S,
-                 compression: str = "zstd", clock: Any = time.monotonic) -> None:
+                 compression: str = "zstd", clock: Any = time.monotonic, max_channels: int = MAX_CHANNELS,
+                 warn: Callable[[str], None] = _stderr_warn) -> None:
         self.path = Path(path)
         self.chunk_size = int(chunk_size)
         self.flush_s = float(flush_s)
@@ -99,6 +106,7 @@ class McapRecorder:
         self.messages = 0
         self.chunks_flushed = 0
         self.per_key: dict[str, int] = {}
+        self.cap = ChannelCap("mcap", max_channels, warn)
         self.closed = False
 
     def open(self) -> McapRecorder:
@@ -125,8 +133,8 @@ class McapRecorder:
 
     def _channel(self, key: str, payload: dict) -> int:
         kind = kind_of(key)
-        name, schema = schema_for(key, payload)
-        sid = self._writer.register_schema(name=name, encoding=SCHEMA_ENCODING, data=schema_bytes(schema))
+        name, schema = channel_schema(key, payload)
+        sid = self._writer.register_schema(name=name, encoding=SCHEMA_ENCODING, data=schema)
         meta = {"zenoh_key": key, "log_time": LOG_CLOCK, "publish_time": PUBLISH_CLOCKS.get(kind, LOG_CLOCK)}
         cid = self._writer.register_channel(topic=key, message_encoding=MESSAGE_ENCODING, schema_id=sid,
                                             metadata=meta)
@@ -134,9 +142,12 @@ class McapRecorder:
         return cid
 
     def write(self, key: str, payload: dict, data: bytes, log_ns: int) -> None:
-        """Add one sample: `payload` is the decoded JSON object, `data` its JSON bytes, `log_ns` receive time."""
+        """Add one sample: `payload` is the decoded JSON object, `data` its JSON bytes, `log_ns` receive time.
+        A key with no channel yet gets one if `cap` admits it; otherwise the sample is dropped (counted)."""
         cid = self._channels.get(key)
         if cid is None:
+            if not self.cap.admit(key, len(self._channels)):
+                return
             cid = self._channel(key, payload)
         kind = kind_of(key)
         if kind == "state" and isinstance(payload.get("seq"), int):
@@ -187,8 +198,10 @@ class McapRecorder:
             return 0
 
     def summary(self) -> str:
+        """What was recorded (and refused for want of a channel), one line."""
+        lost = f", {self.cap.refused} samples of keys beyond the channel limit dropped" if self.cap.refused else ""
         return (f"mcap: {self.path}: {self.messages} messages on {len(self._channels) or len(self.per_key)} "
-                f"channels, {self.size()} bytes")
+                f"channels, {self.size()} bytes{lost}")
 
 
 def read_mcap(path: str | os.PathLike[str]) -> Iterator[tuple[Any, Any, Any]]:

@@ -209,11 +209,14 @@ def test_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert needle in capsys.readouterr().err, argv
 
 
-@pytest.mark.parametrize("module,flag,extra", [("foxglove", "--foxglove", "attctl[foxglove]"),
-                                               ("mcap", "--mcap", "attctl[mcap]")])
-def test_missing_extra_names_it_and_exits_2(tmp_path: Path, module: str, flag: str, extra: str) -> None:
+@pytest.mark.parametrize("module,sub,flag,extra", [
+    ("websockets", "websockets.sync.server", "--foxglove", "attctl[foxglove]"),
+    ("mcap", "mcap.writer", "--mcap", "attctl[mcap]")])
+def test_missing_extra_names_it_and_exits_2(tmp_path: Path, module: str, sub: str, flag: str, extra: str) -> None:
+    """Without the extra's package (the Foxglove bridge serves on `websockets`; MCAP needs `mcap`): exit 2 and
+    the install command, no traceback."""
     args = [flag] + ([str(tmp_path / "a.mcap")] if flag == "--mcap" else [])
-    code = (f"import sys; sys.modules[{module!r}] = None; sys.modules[{module + '.writer'!r}] = None\n"
+    code = (f"import sys; sys.modules[{module!r}] = None; sys.modules[{sub!r}] = None\n"
             f"from attctl.telemetry.tool import cli; sys.exit(cli.main({args!r}))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert done.returncode == 2, done.stderr

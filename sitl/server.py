@@ -90,7 +90,9 @@ class SitlServer:
         self.vehicle = Vehicle(cfg)
         self.truth = TruthOutput(cfg)
         try:
-            self.link = UdpLink(Endpoint("in", cfg.sim.host, cfg.sim.port), name="sitl")
+            # no peer table: the one client is sitl.admission.ClientLatch's, and what is sent goes to it by
+            # address (sitl.traffic.Outbox); a stranger's datagram is remembered nowhere
+            self.link = UdpLink(Endpoint("in", cfg.sim.host, cfg.sim.port), name="sitl", auto_peers=False)
         except OSError:
             self.truth.close()
             raise

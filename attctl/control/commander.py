@@ -173,7 +173,7 @@ class Commander:
         are not pre-flight checks but what the loop needs to fly at all (fresh vehicle state, no failsafe)."""
         if arm and refusal:
             text = f"Arming refused{' (force-arm does not override this)' if forced else ''}: {refusal}"
-            return Decision(Result.TEMPORARILY_REJECTED, (Notice(text, Severity.WARNING),))
+            return Decision(Result.TEMPORARILY_REJECTED, (Notice(text, Severity.WARNING, "arm_refused", 1.0),))
         if arm == self.armed:
             return NO_CHANGE
         self.armed = arm
@@ -196,7 +196,8 @@ class Commander:
             return NO_CHANGE
         if mode == "OFFBOARD" and not setpoint_fresh:
             return Decision(Result.TEMPORARILY_REJECTED,
-                            (Notice("OFFBOARD refused: no setpoint stream", Severity.WARNING),))
+                            (Notice("OFFBOARD refused: no setpoint stream", Severity.WARNING, "mode_refused:OFFBOARD",
+                                    1.0),))
         self.mode = mode
         self.setpoint_lost = False
         self.mode_entry_t = t

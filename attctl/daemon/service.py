@@ -50,7 +50,7 @@ from attctl.daemon.sim_link import SimLink
 from attctl.daemon.tick import Tick
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
-from attctl.gcs.links import GcsLinks, LinkSpec
+from attctl.gcs.links import GcsLinks, LinkPolicy, LinkSpec
 from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
 from attctl.gcs.setpoints import setpoint_handler
@@ -107,7 +107,8 @@ class Daemon:
                                         safety.idle_rotor_speed)
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
-                            links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap)
+                            links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap,
+                            policy=LinkPolicy.from_config(links))
         # the sim link signs with the GCS links' state (one stream table) and its own link id
         self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
                            safety.max_rate, self.events, self._tap if self.tlog_path else None,
@@ -121,7 +122,7 @@ class Daemon:
                          lockstep_state_timeout=safety.lockstep_state_timeout)
         scheduler = StreamScheduler(clock())
         commands = CommandHandler(self.tick, lambda now, name, peer: self.reporter.send_stream(now, name, peer),
-                                  self.params, scheduler, lambda n: float(getattr(cfg.streams, n)), self.events,
+                                  self.params, scheduler, None, self.events,
                                   links.sysid)
         on_setpoint = setpoint_handler(self.tick.on_setpoint, lambda: self.params.live, safety.quat_tolerance,
                                        safety.max_rate, self.tick.control_time)
@@ -365,8 +366,8 @@ class Daemon:
         if not self.tick.pending:
             return
         notices, lines, status = self.tick.drain()
-        for text, severity in notices:
-            self.events.emit(now, text, severity)
+        for n in notices:
+            self.events.notice(now, n)
         for line in lines:
             log(line)
         if status is not None:

@@ -24,7 +24,7 @@ from typing import Protocol
 
 from attctl.control.commander import NO_CHANGE, Commander, Decision, Status
 from attctl.control.controller import AttitudeController, TickOutput
-from attctl.control.events import EventSink, InjectedFault, Result, Severity
+from attctl.control.events import EventSink, InjectedFault, Notice, Result, Severity
 from attctl.control.sample import TickSample
 from attctl.control.setpoint import Setpoint
 from attctl.control.vehicle import RejectedState, VehicleState, classify_step
@@ -75,7 +75,7 @@ class Tick:
         self.mismatch_run = 0
         self.seq = 0
         self.fault_at_tick: int | None = None  # test-only fault hook (attctl.daemon.service)
-        self._notices: list[tuple[str, Severity]] = []
+        self._notices: list[Notice] = []
         self._logs: list[str] = []
         self._status_changed = False
         #: something is queued for `drain` (the daemon asks only then)
@@ -85,7 +85,7 @@ class Tick:
         self.events = EventSink(self._queue)
 
     def _queue(self, text: str, severity: Severity) -> None:
-        self._notices.append((text, severity))
+        self._notices.append(Notice(text, severity))  # rate-limited by self.events already
         self.pending = True
 
     # -- what the daemon reads ---------------------------------------------------------------------------
@@ -110,9 +110,10 @@ class Tick:
             st = self._status = self.commander.status(self.state is not None)
         return st
 
-    def drain(self) -> tuple[list[tuple[str, Severity]], list[str], Status | None]:
-        """What the passes and requests since the last call produced: notices (text, severity) to publish,
-        log lines, and the status when it changed (else None)."""
+    def drain(self) -> tuple[list[Notice], list[str], Status | None]:
+        """What the passes and requests since the last call produced: notices to publish (their keys and
+        minimum intervals rate-limit what a client can trigger), log lines, and the status when it changed
+        (else None)."""
         notices, logs = self._notices, self._logs
         self._notices, self._logs = [], []
         self.pending = False
@@ -127,8 +128,7 @@ class Tick:
         if d is NO_CHANGE:
             return d.result
         self._status = None
-        for n in d.notices:
-            self._notices.append((n.text, n.severity))
+        self._notices.extend(d.notices)
         self._logs.extend(d.log)
         if d.reset_reference and self.state is not None:
             self.controller.reset(self.state.angles, self.state.rates)

@@ -5,17 +5,21 @@ Commands that change what the vehicle does go to the commander through the fligh
 settings; unknown commands are answered MAV_RESULT_UNSUPPORTED. Which commands a
 broadcast (target_system 0) may carry is the receiver's check (PX4's rule).
 
-As PX4's mavlink_receiver / commander:
+Refusal notices are rate-limited (`attctl.gcs.notices.NoticeGate`: once a second per requested mode,
+a few a second in all, as PX4's commander's printRejectMode). As PX4's mavlink_receiver / commander:
 - ARM_DISARM: param1 1 arms, 0 disarms, anything else DENIED; param2 21196 is force-arm
   (named in the notices; it overrides none of our refusals, see `Commander.arm`).
 - DO_SET_MODE: param1 must have MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and param2/param3 be
   integers 0…255 (else DENIED); they are PX4 main/sub numbers, and only ours are accepted
   (modes that are not ours: UNSUPPORTED with a STATUSTEXT naming the PX4 mode).
 - SET_MESSAGE_INTERVAL: HEARTBEAT cannot be changed (FAILED, as PX4); an unknown message
-  FAILED; interval −1 stops the stream, 0 restores its configured default, otherwise
-  1e6/interval Hz clamped to the stream's ATC_SR_* range. Rates are global (both links):
-  the stream's ATC_SR_* parameter takes the new value and its PARAM_VALUE is broadcast.
-- GET_MESSAGE_INTERVAL → MESSAGE_INTERVAL (µs; −1 stopped, 0 not available).
+  FAILED; from a stranger DENIED (it receives no streams: only the link's configured remote and
+  its admitted peers do); interval −1 stops the stream, 0 gives it back its default (the ATC_SR_*
+  parameter's rate), otherwise 1e6/interval Hz clamped to the stream's ATC_SR_* range. The rate is
+  the requester's link's own (as PX4's streams are per mavlink instance): the other link keeps its
+  rates, and the link's data rate still bounds what it sends. The requester gets the PARAM_VALUE of
+  the stream's ATC_SR_* parameter as its link now reports it.
+- GET_MESSAGE_INTERVAL → MESSAGE_INTERVAL (µs; −1 stopped, 0 not available) of the requester's link.
 - REQUEST_MESSAGE: a stream message, AUTOPILOT_VERSION, PROTOCOL_VERSION or MESSAGE_INTERVAL
   (param2 = the message id); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES.
 """
@@ -27,10 +31,11 @@ from collections.abc import Callable
 from typing import Protocol
 
 from attctl.control.commander import decode_mode_numbers, px4_mode_name
-from attctl.control.events import EventSink, Result, Severity
+from attctl.control.events import EventSink, Result
 from attctl.gcs import services
-from attctl.gcs.links import Peer
-from attctl.gcs.params import ParamService
+from attctl.gcs.links import GcsLink, Peer
+from attctl.gcs.notices import NoticeGate
+from attctl.gcs.params import STREAM_PARAM, ParamService
 from attctl.gcs.streams import STREAM_BY_ID, STREAM_SPEC, StreamScheduler
 from attctl.mavlink import codec as mio
 
@@ -52,17 +57,22 @@ def _int(v: float) -> int:
 
 
 class CommandHandler:
-    """Dispatches COMMAND_LONG / COMMAND_INT by command id."""
+    """Dispatches COMMAND_LONG / COMMAND_INT by command id.
+
+    It attaches `scheduler` to the GCS links (`params.links`: per-link rates and budgets, and the
+    parameter transfers paced with the streams). `default_rates` is not consulted: a stream's default on
+    a link is its ATC_SR_* parameter's rate."""
 
     def __init__(self, vehicle: VehiclePort, send_stream: Callable[[float, str, Peer], None], params: ParamService,
-                 scheduler: StreamScheduler, default_rates: Callable[[str], float], events: EventSink,
+                 scheduler: StreamScheduler, default_rates: Callable[[str], float] | None, events: EventSink,
                  sysid: int) -> None:
         self.vehicle = vehicle
         self.send_stream = send_stream
         self.params = params
         self.scheduler = scheduler
-        self.default_rates = default_rates
+        scheduler.attach(params.links, params.pump)
         self.events = events
+        self.gate = NoticeGate()
         self.sysid = sysid
         self.table: dict[int, Callable[[float, Peer, list[float]], Result | None]] = {
             MAV.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
@@ -95,54 +105,56 @@ class CommandHandler:
 
     def _set_mode(self, now: float, peer: Peer, p: list[float]) -> Result:
         if not (all(math.isfinite(v) for v in p[:3]) and int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            self.events.emit(now, "DO_SET_MODE refused: custom mode flag or numbers invalid", Severity.WARNING,
-                             key="mode_bad", min_interval=1.0)
+            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: custom mode flag or numbers invalid")
             return Result.DENIED
         main, sub = _int(p[1]), _int(p[2])
         if not (0 <= main <= 255 and 0 <= sub <= 255 and p[1] == main and p[2] == sub):
-            self.events.emit(now, "DO_SET_MODE refused: mode numbers must be integers 0…255", Severity.WARNING,
-                             key="mode_bad", min_interval=1.0)
+            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: mode numbers must be integers 0…255")
             return Result.DENIED
         mode = decode_mode_numbers(main, sub)
         if mode is None:
-            self.events.emit(now, f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY",
-                             Severity.WARNING, key=f"mode_unsup:{main}/{sub}", min_interval=1.0)
+            self.gate.emit(self.events, now, "mode", f"{main}/{sub}",
+                           f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY")
             return Result.UNSUPPORTED
         return self.vehicle.set_mode(now, mode, "command")
 
     def _set_message_interval(self, now: float, peer: Peer, p: list[float]) -> Result | None:
         msg_id, interval = _int(p[0]), p[1]
         if msg_id == MAV.MAVLINK_MSG_ID_HEARTBEAT:
-            self.events.emit(now, "HEARTBEAT rate cannot be changed by command", Severity.WARNING,
-                             key="hb_rate", min_interval=1.0)
+            self.gate.emit(self.events, now, "interval", "heartbeat", "HEARTBEAT rate cannot be changed by command")
             return Result.FAILED
         name = STREAM_BY_ID.get(msg_id)
         if name is None or not math.isfinite(interval):
             return Result.FAILED
+        if not peer.admitted:
+            peer.link.counters["interval_refused_not_peer"] += 1
+            return Result.DENIED
         spec = STREAM_SPEC[name]
+        overrides = peer.link.schedule.overrides
         if interval < 0:
-            hz = 0.0
+            overrides[name] = 0.0
         elif interval == 0:
-            hz = self.default_rates(name)
+            overrides.pop(name, None)
         else:
-            hz = min(max(1e6 / interval, spec.min_hz), spec.max_hz)
-        self.ack(now, peer, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, Result.ACCEPTED)  # then the parameter's new value
-        self.params.set_stream_rate(now, name, hz)
-        self.scheduler.restart((name,), now)
+            overrides[name] = min(max(1e6 / interval, spec.min_hz), spec.max_hz)
+        self.ack(now, peer, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, Result.ACCEPTED)  # then the parameter's value
+        self.params.reply_value(now, peer, STREAM_PARAM[name])
+        self.scheduler.restart((name,), now, peer.link)
         return None
 
-    def interval_us(self, msg_id: int) -> int:
-        """MESSAGE_INTERVAL.interval_us of a message: its period, −1 when stopped, 0 when not available."""
+    def interval_us(self, link: GcsLink, msg_id: int) -> int:
+        """MESSAGE_INTERVAL.interval_us of a message on `link`: its period, −1 when stopped, 0 when not
+        available."""
         name = STREAM_BY_ID.get(msg_id)
         if name is None:
             return 0
-        hz = self.params.live.streams[name]
+        hz = link.schedule.rate(name, self.params.live.streams)
         return int(round(1e6 / hz)) if hz > 0 else -1
 
     def _get_message_interval(self, now: float, peer: Peer, p: list[float]) -> None:
         mid = _int(p[0])
         self.ack(now, peer, MAV.MAV_CMD_GET_MESSAGE_INTERVAL, Result.ACCEPTED)
-        peer.reply(now, "message_interval", max(0, min(mid, 65535)), self.interval_us(mid))
+        peer.reply(now, "message_interval", max(0, min(mid, 65535)), self.interval_us(peer.link, mid))
         return None
 
     def _request_message(self, now: float, peer: Peer, p: list[float]) -> Result | None:
@@ -158,7 +170,7 @@ class CommandHandler:
         if mid == MESSAGE_INTERVAL_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
             asked = _int(p[1])
-            peer.reply(now, "message_interval", max(0, min(asked, 65535)), self.interval_us(asked))
+            peer.reply(now, "message_interval", max(0, min(asked, 65535)), self.interval_us(peer.link, asked))
             return None
         return Result.UNSUPPORTED
 

@@ -1,18 +1,32 @@
 """The MAVLink receiver of the GCS links: one handler per message type (PX4's mavlink_receiver.cpp).
 
-`GcsReceiver.handle(now, until)` drains both GCS links in small batches until `until`
-(monotonic s) or until they are empty, so that a flood cannot starve the control tick;
-each datagram is decoded, recorded, checked (signing, target ids) and dispatched by
+`GcsReceiver.handle(now, until)` reads both GCS links in small batches until `until`
+(monotonic s) or until they are empty, into two bounded backlogs (the ground stations',
+the strangers'), and `work` handles them within time budgets (INPUT_SHARE, STRANGER_SHARE),
+so that a flood can neither starve the control tick nor crowd out the ground stations; the
+stream scheduler's paced pass calls `work` too, so a backlog drains without new traffic.
+Each datagram is decoded, checked (signing, target ids), recorded and dispatched by
 message type through `table`. A hostile message never stops the loop: a handler that
-raises is counted, logged and answered with a STATUSTEXT. Replies go to the sender's
-system/component; target component 0 or ours is accepted.
+raises is counted, logged and answered with a STATUSTEXT (both rate-limited). Replies go to
+the sender's system/component; target component 0 or ours is accepted; the parameter messages
+(PARAM_REQUEST_LIST / _READ / PARAM_SET) must name our system exactly, as PX4's
+mavlink_parameters.cpp requires.
+
+Peers (attctl.gcs.links): a HEARTBEAT of a ground station or an onboard app (MAV_TYPE_GCS,
+MAV_TYPE_ONBOARD_CONTROLLER) from another system admits its sender as a peer of the link while
+there is a place (signed, with signing on); any accepted message of a peer keeps it live. Every
+datagram from a stranger earns it reply credit (twice its size); a ground station's HEARTBEAT that
+found no place is answered with one HEARTBEAT (signed, with signing on), so that it still sees the vehicle.
+
+The tlog (`tap`) records every received frame that passed the signing check (with signing off:
+every valid frame); a frame refused for its signature is counted, never recorded.
 """
 
 from __future__ import annotations
 
 import struct
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
@@ -21,6 +35,7 @@ from attctl.control.events import EventSink, Severity
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
+from attctl.gcs.notices import NoticeGate
 from attctl.gcs.params import ParamService
 from attctl.mavlink import codec as mio
 
@@ -35,13 +50,47 @@ ACCEPT_UNSIGNED = frozenset({"HEARTBEAT", "RADIO_STATUS"})
 #: every other command must name our system id (and our component or 0).
 BROADCAST_COMMANDS = frozenset({mio.MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                 mio.MAV.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+#: Messages that must name our system exactly (PX4's mavlink_parameters.cpp: target_system == sysid).
+EXACT_TARGET = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
+#: HEARTBEAT types that admit their sender as a peer: ground stations and onboard apps (MAVSDK, mavros).
+ADMITTING_TYPES = frozenset({mio.MAV.MAV_TYPE_GCS, mio.MAV.MAV_TYPE_ONBOARD_CONTROLLER})
 BATCH = 8
+#: Shares of the wall clock the receiver may spend handling datagrams: everyone's together, and strangers'
+#: (senders that are neither the link's remote nor an admitted peer). Datagrams are read at once into two
+#: backlogs (ground stations', strangers') of BACKLOG each — a full one drops what comes (counted:
+#: gcs_dropped, gcs_dropped_stranger) — and handled within these shares: a flood costs the loop a bounded
+#: share of its time, and a strangers' flood cannot take the time of the ground stations.
+INPUT_SHARE, STRANGER_SHARE = 0.25, 0.03
+#: Seconds of that time the budgets bank at most (a burst handled at once).
+INPUT_BURST_S, STRANGER_BURST_S = 0.03, 0.005
+BACKLOG = 1024
+#: Time (s) the scheduler's paced pass gives the backlogs.
+WORK_SLICE_S = 0.0003
 #: What a handler may raise on hostile field contents: the message is refused and counted. Anything else
 #: is a bug and propagates (the service stops safely: rotors to zero, exit 1).
 INPUT_ERRORS = (ValueError, TypeError, AttributeError, OverflowError, IndexError, KeyError, UnicodeError,
                 struct.error)
 
 Handler = Callable[[float, Peer, Any], None]
+
+
+class TimeBudget:
+    """A token bucket of seconds: `share` s per second of `clock`, at most `burst_s` banked."""
+
+    def __init__(self, share: float, burst_s: float, clock: Callable[[], float]) -> None:
+        self.share, self.cap, self.clock = share, burst_s, clock
+        self.tokens = burst_s
+        self.t = clock()
+
+    def available(self) -> bool:
+        t = self.clock()
+        if t > self.t:
+            self.tokens = min(self.cap, self.tokens + (t - self.t) * self.share)
+            self.t = t
+        return self.tokens > 0.0
+
+    def charge(self, seconds: float) -> None:
+        self.tokens -= seconds
 
 
 class GcsReceiver:
@@ -63,7 +112,13 @@ class GcsReceiver:
         self.tap = tap
         self.log = log
         self.clock = clock
-        self.counters: Counter[str] = Counter()
+        self.counters: Counter[str] = links.counters
+        self.gate = NoticeGate()
+        self.input_budget = TimeBudget(INPUT_SHARE, INPUT_BURST_S, clock)
+        self.stranger_budget = TimeBudget(STRANGER_SHARE, STRANGER_BURST_S, clock)
+        self.backlog: deque[tuple[GcsLink, bytes, tuple]] = deque()
+        self.stranger_backlog: deque[tuple[GcsLink, bytes, tuple]] = deque()
+        commands.scheduler.pace(lambda now: self.work(now, self.clock() + WORK_SLICE_S))
         self.heard: dict[str, float] = {}
         # message type → (handler, needs target_system/target_component to be us)
         self.table: dict[str, tuple[Handler, bool]] = {
@@ -87,11 +142,11 @@ class GcsReceiver:
                          False),
             "REQUEST_DATA_STREAM": (lambda now, peer, m: None, False),  # ArduPilot-style: our rates are fixed
         }
-        # those whose wrong target is counted (the others are ignored silently, as before)
-        self._count_wrong_target = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_INT", "PARAM_SET"})
+        # those whose wrong target is counted (the others are ignored silently)
+        self._count_wrong_target = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_INT", *EXACT_TARGET})
 
     def handle(self, now: float, until: float) -> None:
-        """Handle GCS traffic in batches until `until` (monotonic s) or the sockets are empty."""
+        """Read what the GCS sockets hold into the backlogs, then work on them, until `until` (monotonic s)."""
         busy = True
         while busy:
             busy = False
@@ -99,33 +154,62 @@ class GcsReceiver:
                 assert link.udp is not None
                 batch = link.udp.recv(now, BATCH)
                 busy = busy or len(batch) == BATCH
-                self._handle_batch(link, batch, now)
+                self._enqueue(link, batch, now)
             if self.clock() >= until:
                 if busy:
                     self.counters["gcs_deferred"] += 1
-                return
+                break
+        self.work(now, until)
 
-    def _handle_batch(self, link: GcsLink, batch: list[tuple[bytes, tuple]], now: float) -> None:
+    def _enqueue(self, link: GcsLink, batch: list[tuple[bytes, tuple]], now: float) -> None:
         for data, addr in batch:
-            msgs = link.codec.decode(data)
-            if not msgs:
-                self.counters["gcs_malformed"] += 1
-            for m in msgs:
-                if self.tap is not None:
-                    self.tap(bytes(m.get_msgbuf()))
-                try:
-                    self.dispatch(now, link, m, addr)
-                except INPUT_ERRORS as exc:  # a hostile message's content: refused, the loop goes on
-                    self.counters["gcs_handler_errors"] += 1
+            if link.trusts(addr, now):
+                q, full = self.backlog, "gcs_dropped"
+            else:
+                q, full = self.stranger_backlog, "gcs_dropped_stranger"
+                link.credit.earn(addr, len(data))
+            if len(q) >= BACKLOG:
+                self.counters[full] += 1
+            else:
+                q.append((link, data, addr))
+
+    def work(self, now: float, until: float) -> None:
+        """Handle backlogged datagrams until `until`, within the time budgets: the ground stations' first,
+        then the strangers'. What the budgets leave waits for the next call (the scheduler's paced pass
+        makes one every few ms)."""
+        clock = self.clock
+        for q, budgets in ((self.backlog, (self.input_budget,)),
+                           (self.stranger_backlog, (self.input_budget, self.stranger_budget))):
+            while q and clock() < until and all(b.available() for b in budgets):
+                link, data, addr = q.popleft()
+                t0 = clock()
+                self._handle_datagram(link, data, addr, now)
+                spent = clock() - t0
+                for b in budgets:
+                    b.charge(spent)
+
+    def _handle_datagram(self, link: GcsLink, data: bytes, addr: tuple, now: float) -> None:
+        msgs = link.codec.decode(data)
+        if not msgs:
+            self.counters["gcs_malformed"] += 1
+        for m in msgs:
+            try:
+                self.dispatch(now, link, m, addr)
+            except INPUT_ERRORS as exc:  # a hostile message's content: refused, the loop goes on
+                self.counters["gcs_handler_errors"] += 1
+                if self.gate.allow(now, "handler", m.get_type()):
                     self.log(f"handler error on {m.get_type()}: {type(exc).__name__}: {exc}")
-                    self.events.emit(now, f"Refused {m.get_type()}: {type(exc).__name__}", Severity.WARNING,
-                                     key="handler", min_interval=2.0)
+                    self.events.emit(now, f"Refused {m.get_type()}: {type(exc).__name__}", Severity.WARNING)
 
     def _for_us(self, m: mio.MAVLinkMessage) -> bool:
         ts = getattr(m, "target_system", 0)
-        if m.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+        mt = m.get_type()
+        if mt in ("COMMAND_LONG", "COMMAND_INT"):
             if int(m.command) in BROADCAST_COMMANDS:
                 return ts in (0, self.sysid)
+            if ts != self.sysid:
+                return False
+        elif mt in EXACT_TARGET:
             if ts != self.sysid:
                 return False
         elif ts not in (0, self.sysid):
@@ -143,21 +227,27 @@ class GcsReceiver:
             self.counters["bad_signature_refused"] += 1
             self.counters[f"signature_{link.codec.signature_reason(m)}"] += 1
         if mt in PROTECTED:
-            self.events.emit(now, f"Refused {sig} {mt} (signing on)", Severity.WARNING, key="sign",
-                             min_interval=2.0)
+            self.gate.emit(self.events, now, "sign", sig, f"Refused {sig} {mt} (signing on)")
         return True
 
     def dispatch(self, now: float, link: GcsLink, m: mio.MAVLinkMessage, addr: tuple) -> None:
-        """Check and hand one decoded message to its handler; a sender whose message passed the signing
-        check becomes a peer of the link (with signing on, an unsigned HEARTBEAT is handled but does not)."""
+        """Check, record and hand one decoded message to its handler. An authenticated message (any, with
+        signing off; a signed one, with signing on) keeps a peer live; a ground station's HEARTBEAT
+        admits its sender while the link has a place."""
         mt = m.get_type()
         if self.links.signing:
             if self._signing_refused(now, link, m, mt):
                 return
-            if link.codec.is_signed(m):
-                link.udp.add_peer(addr, now)  # type: ignore[union-attr]
+            authentic = link.codec.is_signed(m)
         else:
-            link.udp.add_peer(addr, now)  # type: ignore[union-attr]
+            authentic = True
+        if self.tap is not None:
+            self.tap(bytes(m.get_msgbuf()))
+        if authentic:
+            if mt == "HEARTBEAT" and m.type in ADMITTING_TYPES and m.get_srcSystem() != self.sysid:
+                link.admit(addr, now)
+            else:
+                link.refresh(addr, now)
         entry = self.table.get(mt)
         if entry is None:
             self.counters["gcs_ignored"] += 1
@@ -167,10 +257,17 @@ class GcsReceiver:
             if mt in self._count_wrong_target:
                 self.counters["wrong_target"] += 1
             return
-        handler(now, Peer(link, addr, m.get_srcSystem(), m.get_srcComponent()), m)
+        handler(now, Peer(link, addr, m.get_srcSystem(), m.get_srcComponent(), link.trusts(addr, now)), m)
 
     def _heartbeat(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
-        self.heard[peer.link.name] = now
+        """Link liveness (`heard`: a peer's or the remote's). A ground station that found no place is
+        answered with one HEARTBEAT (with signing on, only a signed one); a vehicle's HEARTBEAT never is (two
+        daemons answering each other would never stop)."""
+        if peer.admitted:
+            self.heard[peer.link.name] = now
+        elif (self.links.last_heartbeat is not None and m.type in ADMITTING_TYPES and peer.system != self.sysid
+              and (not self.links.signing or peer.link.codec.is_signed(m))):
+            peer.reply(now, "heartbeat", *self.links.last_heartbeat)
 
     def _command(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
         p = [float(m.param1), float(m.param2), float(m.param3), float(m.param4)]
@@ -186,7 +283,7 @@ class GcsReceiver:
             return
         mode = decode_custom_mode(m.custom_mode)
         if mode is None:
-            self.events.emit(now, f"SET_MODE {m.custom_mode} not supported: OFFBOARD, HOLD, TRAJECTORY",
-                             Severity.WARNING, key="mode_unsup", min_interval=1.0)
+            self.gate.emit(self.events, now, "mode", str(m.custom_mode),
+                           f"SET_MODE {m.custom_mode} not supported: OFFBOARD, HOLD, TRAJECTORY")
         else:
             self.on_set_mode(now, mode)

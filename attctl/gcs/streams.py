@@ -4,7 +4,8 @@ The list of streams is `attctl.config.sections.STREAMS` (name, message, default 
 ATC_SR_* parameter); this module gives each its builder — a function of a `Snapshot`
 (what the vehicle is doing now, assembled by the service only when a stream is due)
 returning the message(s) to send as (message name, encode arguments). `StreamScheduler`
-keeps each stream's next due time on the monotonic clock.
+keeps each stream's next due time on the monotonic clock, per GCS link once attached to them
+(each link its own rates within its data rate).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from attctl.config.sections import STREAMS
 from attctl.core.angles import euler_to_quat_scalar
 from attctl.core.laws import Reference
 from attctl.core.lyapunov import LyapunovSample
+from attctl.gcs.links import BURST_BYTES_GUESS, STREAM_SHARE, GcsLink
 from attctl.mavlink import codec as mio
 
 MAV = mio.MAV
@@ -153,33 +155,124 @@ STREAM_PHASE_S = 0.0023
 #: Streams built and sent per `due` call at most; the others stay due for the next call (the loop calls
 #: again at once in lockstep, on the next tick in real time), so no tick pays for every stream at once.
 STREAMS_PER_CALL = 2
+#: Datagrams (messages × targets, both links) one `due` call may cause at most — one stream always goes,
+#: however many it takes: with links.max_peers bounded, no peer count makes one call long.
+DATAGRAMS_PER_CALL = 32
+#: How often (s) a link's rate factor is recomputed from its rates, burst sizes and target count.
+RATE_MULT_PERIOD = 0.25
 
 
 class StreamScheduler:
-    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off); streams start staggered."""
+    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off); streams start staggered.
+
+    Alone it keeps one schedule. Attached to the GCS links (`attach`) it keeps one per link: each link runs
+    a stream at its own rate (`LinkSchedule.overrides`, else the parameter's), slowed by the link's rate
+    factor so that all its streams together stay within `STREAM_SHARE` of its data rate (HEARTBEAT is
+    never slowed); `due` then returns the streams due on any link and marks, on each link, the ones it
+    sends there (`LinkSchedule.due`: `GcsLink.send` sends a stream message only on those links). The
+    paced work (`pace`: the parameter transfers, the receiver's backlogs) runs at every `due` call first."""
 
     def __init__(self, now: float = 0.0) -> None:
         self.next_due = {sp.name: now + i * STREAM_PHASE_S for i, sp in enumerate(STREAMS)}
+        self.links: tuple[GcsLink, ...] = ()
+        self.paced: list[Callable[[float], None]] = []
+        self._mult_at = -1e18
+
+    def attach(self, links: Iterable[GcsLink], paced: Callable[[float], None] | None = None) -> None:
+        """Schedule per link from now on (each link starts from the current phases)."""
+        self.links = tuple(links)
+        for lk in self.links:
+            lk.schedule.attached = True
+            lk.schedule.next_due = dict(self.next_due)
+        if paced is not None:
+            self.pace(paced)
+
+    def pace(self, fn: Callable[[float], None]) -> None:
+        """Run `fn(now)` at every `due` call, before the streams (GCS work paced with them)."""
+        self.paced.append(fn)
+
+    def link_rates(self, link: GcsLink, rates: dict[str, float]) -> dict[str, float]:
+        """The rates (Hz) `link` runs its streams at now: its own or the parameters', times its rate factor."""
+        sch, mult = link.schedule, link.schedule.rate_mult
+        return {name: (hz if name == "heartbeat" else sch.rate(name, rates) * mult)
+                for name, hz in rates.items()}
+
+    def _update_rate_mult(self, now: float, rates: dict[str, float]) -> None:
+        for lk in self.links:
+            sch = lk.schedule
+            n = len(lk.targets(now)) if lk.udp is not None else 1
+            fixed = demand = 0.0
+            for name in rates:
+                b = sch.burst_bytes.get(name, BURST_BYTES_GUESS) * n
+                if name == "heartbeat":
+                    fixed += rates[name] * b
+                else:
+                    demand += sch.rate(name, rates) * b
+            room = max(0.0, STREAM_SHARE * lk.policy.data_rate - fixed)
+            sch.rate_mult = 1.0 if demand <= room else room / demand
 
     def due(self, now: float, rates: dict[str, float], limit: int = STREAMS_PER_CALL) -> list[str]:
         """Up to `limit` streams due at `now`, the most overdue first; their next time is advanced by one
         period (re-phased after a stall). The others stay due."""
-        ready = sorted((self.next_due[name], name) for name, hz in rates.items()
-                       if hz > 0 and now >= self.next_due[name])
+        for fn in self.paced:
+            fn(now)
+        if not self.links:
+            return self._due_one(self.next_due, now, rates, limit)
+        if now - self._mult_at >= RATE_MULT_PERIOD:
+            self._mult_at = now
+            self._update_rate_mult(now, rates)
+        due_on: dict[str, list[tuple[GcsLink, float]]] = {}  # stream → (link, Hz) where it is due
+        first: dict[str, float] = {}  # stream → its earliest due time
+        for lk in self.links:
+            nd = lk.schedule.next_due
+            for name, hz in self.link_rates(lk, rates).items():
+                if hz > 0 and now >= nd[name]:
+                    due_on.setdefault(name, []).append((lk, hz))
+                    first[name] = min(first.get(name, nd[name]), nd[name])
+        targets = {lk.name: (len(lk.targets(now)) if lk.udp is not None else 1) for lk in self.links}
+        out: list[str] = []
+        cost = 0
+        for _, name in sorted((t, n) for n, t in first.items()):
+            c = sum(lk.schedule.burst_msgs.get(name, 1) * targets[lk.name] for lk, _ in due_on[name])
+            if out and (len(out) >= limit or cost + c > DATAGRAMS_PER_CALL):
+                break
+            out.append(name)
+            cost += c
+        sent: dict[str, list[str]] = {lk.name: [] for lk in self.links}
+        for name in out:
+            for lk, hz in due_on[name]:
+                sch = lk.schedule
+                sent[lk.name].append(name)
+                nxt = sch.next_due[name] + 1.0 / hz
+                sch.next_due[name] = nxt if nxt > now else now + 1.0 / hz
+        for lk in self.links:
+            lk.schedule.due = frozenset(sent[lk.name])
+        return out
+
+    def _due_one(self, next_due: dict[str, float], now: float, rates: dict[str, float], limit: int) -> list[str]:
+        ready = sorted((next_due[name], name) for name, hz in rates.items() if hz > 0 and now >= next_due[name])
         out = []
         for _, name in ready[:limit]:
             out.append(name)
             period = 1.0 / rates[name]
-            nxt = self.next_due[name] + period
-            self.next_due[name] = nxt if nxt > now else now + period
+            nxt = next_due[name] + period
+            next_due[name] = nxt if nxt > now else now + period
         return out
 
     def next_time(self, rates: dict[str, float], default: float) -> float:
         """When the next stream falls due (`default` if none runs)."""
-        times = [self.next_due[n] for n, hz in rates.items() if hz > 0]
+        if not self.links:
+            times = [self.next_due[n] for n, hz in rates.items() if hz > 0]
+        else:
+            times = [lk.schedule.next_due[n] for lk in self.links
+                     for n, hz in self.link_rates(lk, rates).items() if hz > 0]
         return min(times) if times else default
 
-    def restart(self, names: Iterable[str], now: float) -> None:
-        """Send these streams at the next opportunity (a rate was changed)."""
+    def restart(self, names: Iterable[str], now: float, link: GcsLink | None = None) -> None:
+        """Send these streams at the next opportunity (a rate was changed), on `link` or everywhere."""
+        names = tuple(names)
         for n in names:
             self.next_due[n] = now
+        for lk in self.links if link is None else (link,):
+            for n in names:
+                lk.schedule.next_due[n] = now

@@ -65,7 +65,7 @@ def test_a_pass_returns_its_sample_and_queues_what_it_says() -> None:
     assert sample.attitude == (0.05, -0.02, 0.1) and sample.state_received == 10.0
     assert sink.sent == [(0, sample.out.controls, True)]
     notices, logs, status = tick.drain()
-    assert any("Armed" in text for text, _ in notices)  # auto-arm said, not published by the tick itself
+    assert any("Armed" in n.text for n in notices)  # auto-arm said, not published by the tick itself
     assert status is not None and status.armed and status.changed
     assert tick.drain() == ([], [], None)  # drained once
 
@@ -155,7 +155,7 @@ def test_setpoints_arrive_as_values_and_refusals_are_counted() -> None:
     tick.on_setpoint(0.0, None, "thrust out of range")
     assert tick.counters["setpoint_rejected"] == 1 and tick.setpoint is sp
     notices, _, _ = tick.drain()
-    assert [text for text, _ in notices] == ["Setpoint rejected: thrust out of range"]
+    assert [n.text for n in notices] == ["Setpoint rejected: thrust out of range"]
 
 
 def test_stop_rotors_answers_the_newest_state_and_the_next() -> None:

@@ -23,9 +23,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from attctl.config.schema import build, to_dict  # noqa: E402
-from sitl import montecarlo as mc  # noqa: E402
-from sitl.montecarlo.config import MonteCarloConfig  # noqa: E402
+from attctl.config.schema import build, to_dict
+from sitl import montecarlo as mc
+from sitl.montecarlo.config import MonteCarloConfig
 
 
 def config(runs: int, duration: float, dt: float, law: str, batch: int) -> MonteCarloConfig:

@@ -44,7 +44,7 @@ def main() -> int:
                     d._publish(now)
             calls: list[tuple[str, str]] = []
 
-            def prof(frame, event, arg):  # noqa: ANN001, ANN202
+            def prof(frame, event, arg):
                 if event == "call":
                     code = frame.f_code
                     calls.append((frame.f_globals.get("__name__", "?"), code.co_qualname))

@@ -73,7 +73,7 @@ def short_repr(value: Any, limit: int = MAX_VALUE_REPR) -> str:
     abbreviated (reprlib: 3 levels, 8 items each) so the cost is bounded whatever the value's size."""
     try:
         text = _REPR.repr(value)
-    except Exception:  # noqa: BLE001 — a value whose repr fails is still reported
+    except Exception:
         text = f"<{type(value).__name__}>"
     return clip(text, limit)
 

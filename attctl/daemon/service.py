@@ -201,7 +201,7 @@ class Daemon:
         gc.collect()
         gc.freeze()
 
-    def _open_telemetry(self):  # noqa: ANN202 — an attctl.telemetry.Telemetry, or None
+    def _open_telemetry(self):
         return open_telemetry(self.cfg, self.sysid, self.reporter.config_doc)
 
     def stop(self, *_args: object) -> None:
@@ -374,7 +374,7 @@ class Daemon:
             self.reporter.status_changed(now, status)
 
 
-def open_telemetry(cfg: AttctlConfig, sysid: int, config_doc: Callable[[], dict]):  # noqa: ANN201
+def open_telemetry(cfg: AttctlConfig, sysid: int, config_doc: Callable[[], dict]):
     """The Zenoh telemetry (an attctl.telemetry.Telemetry, opened), or None when it is off or cannot start (the
     daemon flies without it, with a warning). ConfigError when a secret file it names is unusable."""
     tc = cfg.telemetry

@@ -12,15 +12,15 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import struct  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+import struct
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from attctl.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, SigningState  # noqa: E402
+from attctl.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, SigningState
 
 #: The dialect module, for constants (mavlink.MAV_CMD_..., mavlink.MAV_RESULT_...).
 MAV = mavlink

@@ -19,10 +19,10 @@ from testkit import Harness, final_stats, gcs_port, main_mode, read_state, recv,
 from attctl import procs
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common
 
-from attctl.mavlink import codec as mio  # noqa: E402
+from attctl.mavlink import codec as mio
 
 # the test clients' dialect (mavutil's) learns PROTOCOL_VERSION as attctl's does (pymavlink's lacks it)
 mavutil.mavlink.mavlink_map.setdefault(300, mio.ProtocolVersionMessage)

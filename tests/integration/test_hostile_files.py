@@ -48,7 +48,7 @@ def _run_bounded(argv: list[str], tmp: Path, timeout: float = 30.0) -> tuple[int
 
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(argv, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                preexec_fn=limit, start_new_session=True)  # noqa: PLW1509 — setrlimit only
+                                preexec_fn=limit, start_new_session=True)
     deadline = time.monotonic() + timeout
     while True:
         pid, status, usage = os.wait4(proc.pid, os.WNOHANG)

@@ -30,8 +30,8 @@ from testkit import PY, ROOT, Harness, zenoh_endpoint
 from attctl.telemetry import EPHEMERAL_LOOPBACK, Telemetry, TelemetrySettings
 
 pytest.importorskip("mcap")
-from attctl.telemetry.schemas import schema_for  # noqa: E402
-from attctl.telemetry.tool.recording import FLUSH_S, read_mcap  # noqa: E402
+from attctl.telemetry.schemas import schema_for
+from attctl.telemetry.tool.recording import FLUSH_S, read_mcap
 
 pytestmark = pytest.mark.slow
 

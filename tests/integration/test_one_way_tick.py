@@ -15,11 +15,11 @@ import time
 from collections import Counter
 
 os.environ.setdefault("MAVLINK20", "1")
-import pytest  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-from testkit import Harness, recv  # noqa: E402
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+from testkit import Harness, recv
 
-from attctl import procs  # noqa: E402
+from attctl import procs
 
 ANSWER_TIMEOUT = 10.0  # s: generous, a loaded machine
 

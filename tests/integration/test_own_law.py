@@ -12,7 +12,7 @@ from testkit import Harness, recv, zenoh_endpoint
 from attctl.telemetry import zenoh_config_json
 
 
-def _subscriber(endpoint: str):  # noqa: ANN202 — (session, subscriber)
+def _subscriber(endpoint: str):
     session = zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", [], [endpoint], False, True)))
     return session, session.declare_subscriber("attctl/1/state")
 

@@ -30,7 +30,7 @@ from testkit import Harness, final_stats, read_state, recv
 from attctl import procs
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
 ARM, SET_MODE, SET_INTERVAL, GET_INTERVAL, REQ_MSG = 400, 176, 511, 510, 512
 REQ_CAPABILITIES, REQ_PROTOCOL_VERSION, PREFLIGHT_STORAGE = 520, 519, 245

@@ -182,7 +182,7 @@ def missing_extras(mcap: bool, foxglove: bool) -> str:
             return f"--foxglove needs {why}: {EXTRA_HINT}"
     if mcap:
         try:
-            import mcap.writer  # noqa: F401
+            import mcap.writer
         except ImportError as exc:
             return f"--mcap needs the mcap package ({exc}): pip install 'attctl[mcap]' (or 'attctl[foxglove]')"
     return ""

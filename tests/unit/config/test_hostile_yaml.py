@@ -32,7 +32,7 @@ def _bounded(fn, timeout: float = 30.0) -> BaseException | object:
     def run() -> None:
         try:
             out.append(fn())
-        except BaseException as exc:  # noqa: BLE001 — handed to the test thread
+        except BaseException as exc:
             out.append(exc)
 
     t = threading.Thread(target=run, daemon=True)

@@ -10,13 +10,13 @@ from collections.abc import Iterator
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
-from attctl.control.events import EventSink  # noqa: E402
-from attctl.control.vehicle import RejectedState, VehicleState  # noqa: E402
-from attctl.daemon.reporting import redact_paths  # noqa: E402
-from attctl.daemon.sim_link import SimLink  # noqa: E402
-from attctl.mavlink.udp import LinkError  # noqa: E402
+from attctl.control.events import EventSink
+from attctl.control.vehicle import RejectedState, VehicleState
+from attctl.daemon.reporting import redact_paths
+from attctl.daemon.sim_link import SimLink
+from attctl.mavlink.udp import LinkError
 
 STRANGERS = 2000
 

@@ -14,17 +14,17 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink2
 
-from attctl.config.schema import load_config  # noqa: E402
-from attctl.config.sections import AttctlConfig  # noqa: E402
-from attctl.control.events import EventSink, Result, Severity  # noqa: E402
-from attctl.gcs.commands import CommandHandler  # noqa: E402
-from attctl.gcs.links import GcsLinks, LinkPolicy, LinkSpec  # noqa: E402
-from attctl.gcs.params import ParamService  # noqa: E402
-from attctl.gcs.receiver import GcsReceiver  # noqa: E402
-from attctl.gcs.streams import StreamScheduler  # noqa: E402
-from attctl.params.table import LiveSettings  # noqa: E402
+from attctl.config.schema import load_config
+from attctl.config.sections import AttctlConfig
+from attctl.control.events import EventSink, Result, Severity
+from attctl.gcs.commands import CommandHandler
+from attctl.gcs.links import GcsLinks, LinkPolicy, LinkSpec
+from attctl.gcs.params import ParamService
+from attctl.gcs.receiver import GcsReceiver
+from attctl.gcs.streams import StreamScheduler
+from attctl.params.table import LiveSettings
 
 
 class FakeVehicle:

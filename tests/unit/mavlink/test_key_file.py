@@ -66,7 +66,7 @@ def test_not_a_regular_file_is_refused_without_blocking(tmp_path: Path) -> None:
     def read() -> None:
         try:
             result.append(signing_key_from_file(fifo))
-        except BaseException as exc:  # noqa: BLE001 — handed to the test thread
+        except BaseException as exc:
             result.append(exc)
 
     t = threading.Thread(target=read, daemon=True)

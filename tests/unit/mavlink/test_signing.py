@@ -8,10 +8,10 @@ import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from attctl.mavlink import codec as mio  # noqa: E402
-from attctl.mavlink.signing import MAX_TIMESTAMP, SigningState, timestamp_of  # noqa: E402
+from attctl.mavlink import codec as mio
+from attctl.mavlink.signing import MAX_TIMESTAMP, SigningState, timestamp_of
 
 KEY = bytes(range(32))
 T0 = 1.8e9  # a wall time (s since 1970) in 2027

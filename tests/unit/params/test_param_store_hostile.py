@@ -24,7 +24,7 @@ def _load_bounded(st: ParamStore, timeout: float = 30.0) -> BaseException | obje
     def run() -> None:
         try:
             out.append(st.load())
-        except BaseException as exc:  # noqa: BLE001 — handed to the test thread
+        except BaseException as exc:
             out.append(exc)
 
     t = threading.Thread(target=run, daemon=True)

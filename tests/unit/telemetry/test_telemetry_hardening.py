@@ -181,7 +181,7 @@ def ws_send_text(s: socket.socket, text: str) -> None:
 
 
 @pytest.fixture
-def bridge():  # noqa: ANN201 — a FoxgloveBridge on a loopback port 0, closed at teardown
+def bridge():
     from attctl.telemetry.tool.foxglove_bridge import FoxgloveBridge
 
     made = []
@@ -198,7 +198,7 @@ def bridge():  # noqa: ANN201 — a FoxgloveBridge on a loopback port 0, closed 
         br.close()
 
 
-def test_bridge_refuses_clients_beyond_its_limit(bridge) -> None:  # noqa: ANN001
+def test_bridge_refuses_clients_beyond_its_limit(bridge) -> None:
     from websockets.sync.client import connect
 
     br = bridge(max_clients=2)
@@ -218,7 +218,7 @@ def test_bridge_refuses_clients_beyond_its_limit(bridge) -> None:  # noqa: ANN00
     assert status == 101
 
 
-def test_a_client_that_does_not_read_costs_at_most_its_backlog_then_is_dropped(bridge) -> None:  # noqa: ANN001
+def test_a_client_that_does_not_read_costs_at_most_its_backlog_then_is_dropped(bridge) -> None:
     from websockets.sync.client import connect
 
     backlog = 256 << 10
@@ -248,7 +248,7 @@ def test_a_client_that_does_not_read_costs_at_most_its_backlog_then_is_dropped(b
     lazy.close()
 
 
-def test_bridge_answers_bad_client_messages_without_echo_and_caps_channels(bridge) -> None:  # noqa: ANN001
+def test_bridge_answers_bad_client_messages_without_echo_and_caps_channels(bridge) -> None:
     from websockets.sync.client import connect
 
     br = bridge(max_channels=3)

@@ -15,6 +15,7 @@ import math
 import typing
 from dataclasses import dataclass
 
+from attctl.config.files import check_private, check_trusted
 from attctl.config.schema import (
     field_,
 )
@@ -220,41 +221,6 @@ class TelemetryConfig:
     authentication and access control, from files only; a file holding a secret that group or others may
     access is refused here (ConfigError naming the key and the chmod), the rest when telemetry opens."""
 
-    @staticmethod
-    def _private_file(path: str) -> None:
-        """ValueError unless `path` is a regular file that group and others have no access to (ssh's rule
-        for private keys)."""
-        import os
-        import stat
-
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise ValueError(f"cannot read {path}: {exc.strerror or exc}") from None
-        mode = stat.S_IMODE(st.st_mode)
-        if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{path} is not a regular file")
-        if mode & 0o077:
-            raise ValueError(f"permissions {mode:04o} for {path} are too open: it holds a secret, so group and "
-                             f"others must have no access to it; run: chmod 600 {path}")
-
-    @staticmethod
-    def _trusted_file(path: str) -> None:
-        """ValueError unless `path` is a regular file that group and others cannot write."""
-        import os
-        import stat
-
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise ValueError(f"cannot read {path}: {exc.strerror or exc}") from None
-        mode = stat.S_IMODE(st.st_mode)
-        if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{path} is not a regular file")
-        if mode & 0o022:
-            raise ValueError(f"permissions {mode:04o} for {path} are too open: group or others may change the "
-                             f"access control; run: chmod go-w {path}")
-
     enabled: bool = field_(True)
     mode: str = field_("peer", choices=("peer", "client"))
     listen: list[str] = field_(["tcp/127.0.0.1:7447"], doc="endpoints to listen on (peer)")
@@ -265,13 +231,13 @@ class TelemetryConfig:
     state_hz: float = field_(100.0, lo=0.0, hi=2000.0, doc="state publication rate, 0 = every tick")
     user: str | None = field_(None, doc="zenoh user this daemon authenticates as (transport.auth.usrpwd.user); "
                                         "needs password_file")
-    password_file: str | None = field_(None, check=_private_file,
+    password_file: str | None = field_(None, check=check_private,
                                        doc="file whose first line is that user's password; refused when group "
                                            "or others may access it (chmod 600)")
-    users_file: str | None = field_(None, check=_private_file,
+    users_file: str | None = field_(None, check=check_private,
                                     doc="'user:password' lines: the peers allowed to connect to this one (zenoh's "
                                         "dictionary_file; others are refused); private like password_file")
-    zenoh_config: str | None = field_(None, check=_trusted_file,
+    zenoh_config: str | None = field_(None, check=check_trusted,
                                       doc="zenoh JSON5 configuration merged under these keys (access_control, "
                                           "transport.link.tls, ...); no inline password or private key")
 

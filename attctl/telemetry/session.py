@@ -26,10 +26,11 @@ from __future__ import annotations
 import json
 import os
 import re
-import stat
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+from attctl.config.files import check_private, check_trusted
 
 try:
     import zenoh
@@ -120,15 +121,9 @@ def check_private_file(path: str, what: str, limit: int) -> os.stat_result:
     group nor others may read, write or execute (as ssh requires of a private key). SecretFileError
     otherwise, naming the file and the fix."""
     try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SecretFileError(f"{what}: {path} is not a regular file")
-    mode = stat.S_IMODE(st.st_mode)
-    if mode & 0o077:
-        raise SecretFileError(f"{what}: permissions {mode:04o} for {path} are too open: it holds a secret, so "
-                              f"group and others must have no access to it; run: chmod 600 {path}")
+        st = check_private(path)
+    except ValueError as exc:
+        raise SecretFileError(f"{what}: {exc}") from None
     if st.st_size > limit:
         raise SecretFileError(f"{what}: {path} is larger than {limit} bytes")
     return st
@@ -220,15 +215,9 @@ def read_zenoh_config(path: str, what: str = "telemetry.zenoh_config") -> dict[s
     naming a dictionary or private-key file that others may access, or what zenoh rejects."""
     _require()
     try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SecretFileError(f"{what}: {path} is not a regular file")
-    mode = stat.S_IMODE(st.st_mode)
-    if mode & 0o022:
-        raise SecretFileError(f"{what}: permissions {mode:04o} for {path} are too open: group or others may "
-                              f"change the access control; run: chmod go-w {path}")
+        check_trusted(path)
+    except ValueError as exc:
+        raise SecretFileError(f"{what}: {exc}") from None
     try:
         text = _read_limited(path, what, ZENOH_CONFIG_MAX).decode("utf-8")
     except UnicodeDecodeError:

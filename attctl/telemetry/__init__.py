@@ -3,13 +3,19 @@
 The only package of attctl that imports zenoh (DESIGN.md, "Zenoh telemetry (contract)"); within it only
 `session` does. Modules:
 
-- `session`    zenoh config JSON, opening sessions (with the listen-in-use fallback), JSON publishers
+- `session`    zenoh config JSON, opening sessions (with the listen-in-use fallback), JSON publishers,
+  `ZenohSecurity` (authentication and access control); `secret_files`: private files, password masking
 - `encoding`   strict JSON of payloads (non-finite → null, numpy → lists/numbers)
-- `publisher`  `TelemetrySettings` and the `Telemetry` publisher with its background thread
-- `cli`        the `attctl telemetry` command: subscriber, query, sample formatting, rate table
+- `publisher`  the `Telemetry` publisher (life cycle, publish_*, its background thread), built from
+  `settings` (`TelemetrySettings`), `channels` (key layout, session, publishers, config queryable),
+  `decimation` (`state_hz`), `outbox` (the bounded queue to the thread) and `config_query` (the
+  redacted config answer)
+- `tool.cli`   the `attctl telemetry` command's entry point; `arguments` (parser, usage checks),
+  `runners` (query, subscriber, sinks, ready line), `formatting` (sample lines), `rates` (rate table)
 - `sinks`      `attctl telemetry --mcap/--foxglove`: bounded inbox from the zenoh callback to the sinks
 - `recording`  the MCAP recorder (`mcap` package) and a reader for files cut short
-- `foxglove_bridge`  the live Foxglove WebSocket server (`websockets`; bounded clients, queues, channels)
+- `foxglove_bridge`  the live Foxglove WebSocket server (`websockets`; bounded clients, queues, channels);
+  `foxglove_client`: one client's bounded send queue and subscriptions
 - `limits`     channel and schema bounds shared by the sinks; `terminal`: output safe for a terminal
 - `schemas`    JSON Schemas of the keys (with units) for MCAP channels and Foxglove
 - `layout`     docs/foxglove-layout.json's panels and message paths

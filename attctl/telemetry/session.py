@@ -12,7 +12,8 @@ file, and the dictionary of users it accepts from peers that connect to it) and 
 settings from a JSON5 file (`access_control`, `transport.link.tls`, ...) merged under attctl's own
 (`zenoh_config_json(..., base=secure_base(security))`). A file that holds a secret must not be
 accessible by group or others (as ssh refuses such a key): `SecretFileError` names the file and the
-`chmod` that fixes it. Passwords read here are kept out of error texts (`error_text` masks them).
+`chmod` that fixes it. The files are checked and read by `secret_files` (its names are re-exported here);
+passwords read there are kept out of error texts (`error_text` masks them).
 
 Bound ports: a listen endpoint with port 0 gets an OS-chosen port. zenoh-python (1.x) has no
 `SessionInfo.locators()`, so a session that listens has its admin space enabled, read-only, and
@@ -30,7 +31,21 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from attctl.config.files import check_private, check_trusted
+from attctl.config.files import check_trusted
+from attctl.telemetry.secret_files import MASK as MASK  # re-exported, as the names below
+from attctl.telemetry.secret_files import PASSWORD_FILE_MAX as PASSWORD_FILE_MAX
+from attctl.telemetry.secret_files import PASSWORD_MIN as PASSWORD_MIN
+from attctl.telemetry.secret_files import (  # also re-exported: callers and tests import them from here
+    USER_RE,
+    USERS_FILE_MAX,
+    ZENOH_CONFIG_MAX,
+    SecretFileError,
+    check_private_file,
+    check_users_file,
+    mask_secrets,
+    read_password,
+    read_text,
+)
 
 try:
     import zenoh
@@ -51,12 +66,6 @@ MODES = ("peer", "client")
 LOCATORS_TIMEOUT_S = 5.0
 
 
-#: Upper bounds on the files read here, bytes (a password, a dictionary of users, a zenoh configuration).
-PASSWORD_FILE_MAX = 4096
-USERS_FILE_MAX = 1 << 20
-ZENOH_CONFIG_MAX = 1 << 20
-#: What replaces a secret in an error text.
-MASK = "***"
 #: Settings attctl writes over a `base` configuration (`zenoh_config_json`), as zenoh config paths.
 OWN_KEYS = ("mode", "listen/endpoints", "connect/endpoints", "scouting/multicast/enabled", "scouting/gossip/enabled")
 #: Secrets a zenoh configuration may hold inline; attctl refuses them there (they belong in private files).
@@ -65,17 +74,6 @@ INLINE_SECRETS = ("transport/auth/usrpwd/password", "transport/auth/pubkey/priva
 #: Files a zenoh configuration may name that hold secrets: they must be private like the password file.
 SECRET_PATHS = ("transport/auth/usrpwd/dictionary_file", "transport/auth/pubkey/private_key_file",
                 "transport/link/tls/listen_private_key", "transport/link/tls/connect_private_key")
-_USER_RE = re.compile(r"[^\s:;,=#\x00-\x1f\x7f]{1,64}")
-#: Shortest password accepted for this process's own user (zenoh's challenge can be guessed offline).
-PASSWORD_MIN = 8
-#: Every password read by this process (`read_password`, `check_users_file`; PASSWORD_MIN characters or
-#: more, so that masking never eats common words): masked in error texts and published documents.
-_SECRETS: set[str] = set()
-
-
-class SecretFileError(ValueError):
-    """A file that should hold a secret is missing, unreadable, malformed or readable by others; the
-    message names the file (never its content) and what fixes it."""
 
 
 @dataclass(frozen=True)
@@ -116,78 +114,6 @@ class ZenohSecurity:
         secure_base(self)
 
 
-def check_private_file(path: str, what: str, limit: int) -> os.stat_result:
-    """The stat of `path` if it may hold a secret: a regular file of at most `limit` bytes that neither
-    group nor others may read, write or execute (as ssh requires of a private key). SecretFileError
-    otherwise, naming the file and the fix."""
-    try:
-        st = check_private(path)
-    except ValueError as exc:
-        raise SecretFileError(f"{what}: {exc}") from None
-    if st.st_size > limit:
-        raise SecretFileError(f"{what}: {path} is larger than {limit} bytes")
-    return st
-
-
-def _read_limited(path: str, what: str, limit: int) -> bytes:
-    try:
-        with open(path, "rb") as f:
-            data = f.read(limit + 1)
-    except OSError as exc:
-        raise SecretFileError(f"{what}: cannot read {path}: {exc.strerror or exc}") from None
-    if len(data) > limit:
-        raise SecretFileError(f"{what}: {path} is larger than {limit} bytes")
-    return data
-
-
-def read_password(path: str, what: str = "telemetry.password_file") -> str:
-    """The password held by the private file `path` (its first line, without the line end). Refused
-    (SecretFileError, naming the file, never the content): a file group or others may access, an empty
-    first line, leading or trailing blanks (zenoh's dictionaries trim them), control characters, fewer
-    than PASSWORD_MIN characters. The password is remembered so that `error_text` masks it."""
-    check_private_file(path, what, PASSWORD_FILE_MAX)
-    try:
-        text = _read_limited(path, what, PASSWORD_FILE_MAX).decode("utf-8")
-    except UnicodeDecodeError:
-        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
-    line = text.split("\n", 1)[0].rstrip("\r")
-    if not line:
-        raise SecretFileError(f"{what}: the first line of {path} is empty (it must hold the password)")
-    if line != line.strip():
-        raise SecretFileError(f"{what}: the password in {path} starts or ends with a blank (zenoh trims them)")
-    if any(ord(c) < 32 or 0x7F <= ord(c) <= 0x9F for c in line):
-        raise SecretFileError(f"{what}: the password in {path} holds a control character")
-    if len(line) < PASSWORD_MIN:
-        raise SecretFileError(f"{what}: the password in {path} is shorter than {PASSWORD_MIN} characters (make "
-                              "one with: openssl rand -hex 16)")
-    _SECRETS.add(line)
-    return line
-
-
-def check_users_file(path: str, what: str = "telemetry.users_file") -> int:
-    """The number of users in the private dictionary file `path` (`user:password` per non-blank line, as
-    zenoh reads its `dictionary_file`). SecretFileError for a file others may access, or a line that is not
-    `user:password` (named by its number, never its content)."""
-    check_private_file(path, what, USERS_FILE_MAX)
-    try:
-        text = _read_limited(path, what, USERS_FILE_MAX).decode("utf-8")
-    except UnicodeDecodeError:
-        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
-    users = 0
-    for n, line in enumerate(text.splitlines(), 1):
-        if not line.strip():
-            continue
-        user, colon, password = line.partition(":")
-        if not colon or not _USER_RE.fullmatch(user.strip()) or not password.strip():
-            raise SecretFileError(f"{what}: line {n} of {path} is not 'user:password'")
-        if len(password.strip()) >= PASSWORD_MIN:
-            _SECRETS.add(password.strip())
-        users += 1
-    if not users:
-        raise SecretFileError(f"{what}: {path} names no user (one 'user:password' per line)")
-    return users
-
-
 def _get(doc: Mapping[str, Any], path: str) -> Any:
     node: Any = doc
     for part in path.split("/"):
@@ -218,10 +144,7 @@ def read_zenoh_config(path: str, what: str = "telemetry.zenoh_config") -> dict[s
         check_trusted(path)
     except ValueError as exc:
         raise SecretFileError(f"{what}: {exc}") from None
-    try:
-        text = _read_limited(path, what, ZENOH_CONFIG_MAX).decode("utf-8")
-    except UnicodeDecodeError:
-        raise SecretFileError(f"{what}: {path} is not UTF-8 text") from None
+    text = read_text(path, what, ZENOH_CONFIG_MAX)
     try:
         doc = json.loads(str(zenoh.Config.from_json5(text)))
     except Exception as exc:
@@ -259,7 +182,7 @@ def secure_base(security: ZenohSecurity | None) -> dict[str, Any] | None:
     if bool(s.user) != bool(s.password_file):
         given, missing = ((s.what_user, s.what_password_file) if s.user else (s.what_password_file, s.what_user))
         raise ValueError(f"{given} needs {missing} (zenoh authenticates a user with its password)")
-    if s.user and not _USER_RE.fullmatch(s.user):
+    if s.user and not USER_RE.fullmatch(s.user):
         raise ValueError(f"{s.what_user}: {s.user!r} is not a user name (1-64 characters, no blanks, ':', ';', "
                          "',', '=', '#' or control characters)")
     doc = read_zenoh_config(s.zenoh_config, s.what_zenoh_config) if s.zenoh_config else {}
@@ -304,14 +227,6 @@ def error_text(exc: BaseException | str) -> str:
     text = re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", str(exc))
     text = re.sub(r"\s+", " ", text).strip() or type(exc).__name__
     return mask_secrets(text)
-
-
-def mask_secrets(text: str) -> str:
-    """`text` with every password this process read replaced by "***"."""
-    for secret in sorted(_SECRETS, key=len, reverse=True):
-        if secret and secret in text:
-            text = text.replace(secret, MASK)
-    return text
 
 
 def address_in_use(message: str) -> bool:

@@ -404,15 +404,6 @@ def test_tls_subscriber_trusting_the_ca_reaches_the_daemon_and_refuses_a_squatte
     assert got["daemon"] >= 20 and got["squatter"] == 0
 
 
-def daemon_passes_security() -> bool:
-    """Whether attctl.daemon.service hands telemetry.user/password_file/... to the publisher (the change
-    asked of its owner: `TelemetrySettings.from_config`)."""
-    src = (Path(__file__).resolve().parents[2] / "attctl" / "daemon" / "service.py").read_text()
-    return "TelemetrySettings.from_config" in src or "password_file" in src
-
-
-@pytest.mark.skipif(not daemon_passes_security(), reason="attctl.daemon.service does not pass telemetry.user/"
-                    "password_file/users_file/zenoh_config to the publisher yet (see issue 24 #7 report)")
 def test_attctl_run_publishes_with_auth_and_its_config_shows_no_secret(
         tmp_path: Path, harness: Harness, tools: Callable[..., Tool], users: dict[str, str]) -> None:
     sitl = harness.sitl("sim.speed=1")

@@ -10,12 +10,13 @@ for every client subscribed to it. A write never waits for a client.
 Bounds, whatever the clients or the publishers do:
 - at most `max_clients` clients (MAX_CLIENTS): more are refused (HTTP 503 before the WebSocket opens,
   close code 1013 if one slips past), counted, one warning;
-- each client has a send queue of at most `client_backlog` bytes (CLIENT_BACKLOG_BYTES), the message
-  being sent included, and a fixed kernel send buffer (SOCKET_SNDBUF): a message that does not fit is
-  dropped for that client and counted (one warning for all clients); a client that has taken nothing off
-  its full queue for `stall_s` seconds (STALL_S) is disconnected by `tick()` (counted) so that it frees
-  its place. Control messages (serverInfo, advertise, status)
-  go through the same queue and are never dropped: a client they do not fit is disconnected;
+- each client (`foxglove_client.FoxgloveClient`) has a send queue of at most `client_backlog` bytes
+  (CLIENT_BACKLOG_BYTES), the message being sent included, and a fixed kernel send buffer
+  (SOCKET_SNDBUF): a message that does not fit is dropped for that client and counted (one warning for
+  all clients); a client that has taken nothing off its full queue for `stall_s` seconds (STALL_S) is
+  disconnected by `tick()` (counted) so that it frees its place. Control messages (serverInfo,
+  advertise, status) go through the same queue and are never dropped: a client they do not fit is
+  disconnected;
 - at most `max_channels` keys get a channel (`limits.ChannelCap`: further keys' samples are dropped and
   counted, one warning), so the advertisement a new client receives is bounded too;
 - what a client sends is bounded: messages of at most CLIENT_MESSAGE_MAX bytes, MAX_SUBSCRIPTIONS
@@ -27,7 +28,6 @@ and stops the server (bounded by the handshake timeout).
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import http
 import itertools
@@ -41,6 +41,7 @@ from collections.abc import Callable
 from typing import Any
 
 from attctl.telemetry.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING
+from attctl.telemetry.tool.foxglove_client import FoxgloveClient
 from attctl.telemetry.tool.limits import MAX_CHANNELS, ChannelCap, channel_schema
 from attctl.telemetry.tool.terminal import warn as _stderr_warn
 
@@ -82,105 +83,6 @@ def server_missing() -> str:
     return ""
 
 
-class _Client:
-    """One connected client: its bounded send queue, drained by its own sender thread, and its
-    subscriptions. Thread-safe: `push` from any thread, `subscribe`/`unsubscribe` from its handler."""
-
-    def __init__(self, ws: Any, number: int, budget: int) -> None:
-        self.ws = ws
-        self.number = number
-        self.budget = budget
-        self._cond = threading.Condition(threading.Lock())
-        self._q: collections.deque[bytes | str] = collections.deque()
-        self.queued = 0
-        self.dropped = 0
-        self.sent = 0
-        self.closed = False
-        self.full_since: float | None = None
-        self.subs: dict[int, int] = {}  # subscription id -> channel id
-        self.by_channel: dict[int, tuple[int, ...]] = {}  # channel id -> subscription ids
-        self.thread = threading.Thread(target=self._send_loop, name=f"foxglove-client-{number}", daemon=True)
-
-    def push(self, frame: bytes | str, control: bool = False) -> bool:
-        """Queue one message; False when it does not fit (a data message is then dropped and counted; the
-        caller disconnects a client a control message does not fit) or the client is gone."""
-        size = len(frame)
-        with self._cond:
-            if self.closed:
-                return False
-            if self.queued + size > self.budget:
-                if not control:
-                    self.dropped += 1
-                    if self.full_since is None:
-                        self.full_since = time.monotonic()
-                return False
-            self._q.append(frame)
-            self.queued += size
-            self._cond.notify()
-            return True
-
-    def stalled(self, now: float, stall_s: float) -> bool:
-        """Whether the queue has been full, with nothing sent, for longer than `stall_s`."""
-        since = self.full_since
-        return since is not None and now - since > stall_s
-
-    def _send_loop(self) -> None:
-        while True:
-            with self._cond:
-                while not self._q and not self.closed:
-                    self._cond.wait()
-                if self.closed:
-                    return
-                frame = self._q[0]
-            try:
-                self.ws.send(frame)
-            except Exception:
-                self.abort()
-                return
-            with self._cond:
-                if self.closed:  # aborted meanwhile: the queue is already emptied
-                    return
-                self._q.popleft()
-                self.queued -= len(frame)
-                self.sent += 1
-                self.full_since = None
-
-    def subscribe(self, sub_id: int, channel_id: int) -> None:
-        with self._cond:
-            old = self.subs.get(sub_id)
-            if old is not None:
-                self._index_remove(sub_id, old)
-            self.subs[sub_id] = channel_id
-            self.by_channel[channel_id] = (*self.by_channel.get(channel_id, ()), sub_id)
-
-    def unsubscribe(self, sub_id: int) -> None:
-        with self._cond:
-            old = self.subs.pop(sub_id, None)
-            if old is not None:
-                self._index_remove(sub_id, old)
-
-    def _index_remove(self, sub_id: int, channel_id: int) -> None:
-        rest = tuple(s for s in self.by_channel.get(channel_id, ()) if s != sub_id)
-        if rest:
-            self.by_channel[channel_id] = rest
-        else:
-            self.by_channel.pop(channel_id, None)
-
-    def abort(self) -> None:
-        """Disconnect at once (a blocked send returns), dropping what is queued. Idempotent."""
-        with self._cond:
-            if self.closed:
-                return
-            self.closed = True
-            self._q.clear()
-            self.queued = 0
-            self._cond.notify_all()
-        sock = getattr(self.ws, "socket", None)
-        if sock is not None:
-            with contextlib.suppress(OSError):
-                sock.shutdown(socket.SHUT_RDWR)
-
-
 class FoxgloveBridge:
     """The live WebSocket side of `attctl telemetry --foxglove` (module docstring). `write`, `tick`,
     `close` from one thread; clients are served from the server's threads."""
@@ -205,7 +107,7 @@ class FoxgloveBridge:
         self._channels: dict[str, dict[str, Any]] = {}  # key -> advertised channel
         self._ids = itertools.count(1)
         self._numbers = itertools.count(1)
-        self._clients: tuple[_Client, ...] = ()
+        self._clients: tuple[FoxgloveClient, ...] = ()
         self._dropped_gone = 0  # messages dropped for clients since disconnected
         self.messages = 0
         self.refused = 0
@@ -304,7 +206,7 @@ class FoxgloveBridge:
         self._warn_once("clients", f"foxglove: {self.max_clients} clients connected, the limit: refusing more "
                                    "(counted; see --foxglove-max-clients)")
 
-    def _control(self, c: _Client, text: str) -> None:
+    def _control(self, c: FoxgloveClient, text: str) -> None:
         """Queue a control message; a client it does not fit is disconnected (counted)."""
         if not c.push(text, control=True) and not c.closed:
             self._warn_once("control", "foxglove: disconnected a client whose queue is full")
@@ -315,7 +217,7 @@ class FoxgloveBridge:
         with self._lock:
             full = len(self._clients) >= self.max_clients or self.closed
             if not full:
-                c = _Client(ws, next(self._numbers), self.client_backlog)
+                c = FoxgloveClient(ws, next(self._numbers), self.client_backlog)
                 self._clients = (*self._clients, c)
                 self._control(c, json.dumps({"op": "serverInfo", "name": self.name, "capabilities": [],
                                              "supportedEncodings": [], "metadata": {},
@@ -343,7 +245,7 @@ class FoxgloveBridge:
                 self._dropped_gone += c.dropped
             c.thread.join(5.0)
 
-    def _on_message(self, c: _Client, message: str | bytes) -> None:
+    def _on_message(self, c: FoxgloveClient, message: str | bytes) -> None:
         """subscribe / unsubscribe; anything else gets a status (never echoing what was sent)."""
         if isinstance(message, bytes):
             self._status(c, "binary client messages are not supported")
@@ -373,7 +275,7 @@ class FoxgloveBridge:
         else:
             self._status(c, "Unsupported operation")
 
-    def _status(self, c: _Client, text: str, level: int = 2) -> None:
+    def _status(self, c: FoxgloveClient, text: str, level: int = 2) -> None:
         self._control(c, json.dumps({"op": "status", "level": level, "message": text}))
 
     def _warn_once(self, tag: str, message: str) -> None:

@@ -159,6 +159,7 @@ def cmd_run(argv: Sequence[str]) -> int:
         return 0
     daemon = signals.daemon = Daemon(cfg, tlog=args.tlog, max_wall=args.duration)
     if args.check_config:
+        daemon.load_key()  # the signing key file must be usable too (ConfigError, exit 2)
         if daemon.params.store is not None:
             daemon.params.load_stored()  # the parameter file must parse too
         _print_config(cfg)

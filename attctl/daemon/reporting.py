@@ -25,7 +25,7 @@ from attctl.daemon.recorder import StateRecorder
 from attctl.daemon.sim_link import SimLink
 from attctl.gcs.links import GcsLinks, Peer
 from attctl.gcs.params import ParamService
-from attctl.gcs.streams import Snapshot, StreamScheduler, build
+from attctl.gcs.streams import Snapshot, StreamClock, StreamScheduler, build
 from attctl.mavlink import codec as mio
 from attctl.params.table import all_params
 
@@ -67,6 +67,8 @@ class Reporter:
         self.gcs = gcs
         self.sim = sim
         self.scheduler = scheduler
+        #: what the stream schedule runs on: sim time in lockstep (attctl.gcs.streams.StreamClock)
+        self.stream_clock = StreamClock(self.lockstep, start)
         self.stats = stats
         self.counter_sources = tuple(counters)
         self.start = start
@@ -169,9 +171,30 @@ class Reporter:
             self.telemetry.publish_status(self.status_doc(now))
         self.gcs.broadcast(now, "heartbeat", *self.heartbeat_args())
 
+    def stream_time(self, now: float) -> float:
+        """The stream clock at monotonic `now`: the time the GCS stream schedule runs on."""
+        return self.stream_clock.time(now)
+
+    def streams_due(self, now: float) -> bool:
+        """A GCS stream is due by the stream clock (lockstep: the sim time the newest states carried)."""
+        return self.stream_clock.time(now) >= self.scheduler.next_at
+
+    def next_streams(self, now: float, default: float) -> float:
+        """Monotonic time by which the next GCS stream falls due (at most `default` while the next one waits
+        for sim time: the pass that brings it due sends it, `streams_due`)."""
+        rates = self.params.live.streams
+        wall = self.scheduler.next_wall_time(rates, default)  # HEARTBEAT, on the monotonic clock
+        if not self.lockstep:
+            return min(wall, self.scheduler.next_time(rates, default))
+        wait = self.scheduler.next_at - self.stream_clock.time(now)
+        if wait <= 0.0:
+            return now
+        return min(wall, now + wait if self.stream_clock.running_free(now) else default)
+
     def side_outputs(self, now: float) -> None:
-        """The GCS streams that are due, hellos to a silent vehicle, and the 1 Hz housekeeping."""
-        due = self.scheduler.due(now, self.params.live.streams)
+        """The GCS streams that are due (on the stream clock), hellos to a silent vehicle, and the 1 Hz
+        housekeeping (wall clock)."""
+        due = self.scheduler.due(now, self.params.live.streams, t=self.stream_clock.time(now))
         if due:
             snap = self.snapshot(now, health="sys_status" in due)
             for name in due:
@@ -199,6 +222,8 @@ class Reporter:
         configured; the telemetry decimated to telemetry.state_hz)."""
         self.last = sample
         self.status = sample.status
+        if sample.state_received is not None:
+            self.stream_clock.on_state(sample.t, sample.state_received)
         tm, rec = self.telemetry, self.recorder
         if rec is not None:
             rec.write(sample)

@@ -6,8 +6,8 @@ The parts, each unit-tested alone: `sim_link` (vehicle state in, actuator contro
 receiver, commands, parameters, setpoints, streams), `reporting` (heartbeats, streams,
 telemetry documents, the record), `telemetry` (Zenoh), `recorder` and the tlog.
 
-`Daemon.__init__` only builds them (no I/O); `open()` binds the sockets and opens the
-files; `run()` is `try: loop finally: shutdown()`, and `shutdown()` always commands the
+`Daemon.__init__` only builds them (no I/O); `open()` reads the signing key file, binds the
+sockets and opens the files; `run()` is `try: loop finally: shutdown()`, and `shutdown()` always commands the
 rotors to zero first. An unexpected exception in a tick or a handler → rotors to zero,
 a CRITICAL STATUSTEXT, the traceback in the log, exit 1.
 
@@ -19,8 +19,14 @@ then the loop publishes what the pass queued (`Tick.drain`: notices, log lines, 
 
 Clocks: the monotonic clock is read once per loop iteration (`now`) and passed down. In
 lockstep the tick runs once per vehicle-state message and the control clock is the sim
-time it carries (setpoint timeouts included); vehicle-state liveness and the GCS
-streams use the monotonic clock (sim time stops when the vehicle does). In real time
+time it carries (setpoint timeouts included); vehicle-state liveness uses the monotonic
+clock (sim time stops when the vehicle does). The GCS streams are scheduled on the stream
+clock (attctl.gcs.streams.StreamClock): in lockstep the sim time of the states (a ground
+station sees each stream at its rate per sim second at any plant speed), on the wall clock
+while no state comes; they are sent right after the pass whose state brought one due.
+HEARTBEAT (link liveness), peer liveness, reply credit, byte budgets (bytes per wall second:
+at `sim.speed: max` they may slow the streams) and notice rate limits stay on the monotonic
+clock. In real time
 the loop runs on absolute monotonic deadlines and uses the newest state, checking its age.
 """
 
@@ -99,7 +105,7 @@ class Daemon:
                 parse_connection(ep)
             except ValueError as exc:
                 raise ConfigError(f"links.{name}: {exc}") from exc
-        self.key = _signing_key(cfg)
+        self.key: bytes | None = None  # read from signing.key_file by open() (load_key): constructors do no I/O
         self.tlog_path = tlog or cfg.record.tlog
         self.events = EventSink(self._publish_event)
         live = LiveSettings.from_config(cfg)
@@ -107,12 +113,9 @@ class Daemon:
                                         safety.idle_rotor_speed)
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
-                            links.sysid, links.compid, self.key, cfg.signing.link_id, self._tap,
+                            links.sysid, links.compid, None, cfg.signing.link_id, self._tap,
                             policy=LinkPolicy.from_config(links))
-        # the sim link signs with the GCS links' state (one stream table) and its own link id
-        self.sim = SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
-                           safety.max_rate, self.events, self._tap if self.tlog_path else None,
-                           self.gcs.signing_state, (cfg.signing.link_id + 2) % 256)
+        self.sim = self._sim_link()
         store = ParamStore(cfg.params.file or default_path(links.sysid), links.sysid) if cfg.params.store else None
         self.params = ParamService(live, self.gcs, self.events, log, lambda: self.tick.control_time(), store)
         self.stats = LoopStats()
@@ -120,7 +123,9 @@ class Daemon:
         self.tick = Tick(commander, controller, self.sim, self.stats, self.params,
                          lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
                          lockstep_state_timeout=safety.lockstep_state_timeout)
-        scheduler = StreamScheduler(clock())
+        start = clock()
+        # the stream schedule runs on the stream clock: sim time in lockstep, from 0 (Reporter.stream_clock)
+        scheduler = StreamScheduler(0.0 if cfg.controller.lockstep else start)
         commands = CommandHandler(self.tick, lambda now, name, peer: self.reporter.send_stream(now, name, peer),
                                   self.params, scheduler, None, self.events,
                                   links.sysid)
@@ -132,7 +137,7 @@ class Daemon:
         self.reporter = Reporter(cfg, self.tick.status(), controller.thrust_max, self.params, self.gcs, self.sim,
                                  scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
-                                  self.tick.counters, controller.counters), clock())
+                                  self.tick.counters, controller.counters), start)
         self.recorder = StateRecorder(cfg.record.state_file) if cfg.record.state_file else None
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
@@ -144,7 +149,31 @@ class Daemon:
         self.statustext_id = 0
         self.faults = FaultHook.install(os.environ.get(FAULT_ENV, ""), self.tick, self.receiver.table)
 
+    def _sim_link(self) -> SimLink:
+        """The link to the vehicle; with signing on it signs with the GCS links' state (one stream table) and
+        its own link id."""
+        cfg = self.cfg
+        links, safety = cfg.links, cfg.safety
+        return SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
+                       safety.max_rate, self.events, self._tap if self.tlog_path else None,
+                       self.gcs.signing_state, (cfg.signing.link_id + 2) % 256)
+
     # ------------------------------------------------------------------ start-up and shutdown
+    def load_key(self) -> None:
+        """Read `signing.key_file` (ConfigError "signing.key_file: ...", exit 2, when it is unusable) and turn
+        signing on for the GCS links and the sim link; nothing to do without a key file, or once done. Before
+        any socket is bound: the links are built here again with the key, so nothing ever went out unsigned."""
+        if self.key is not None:
+            return
+        key = _signing_key(self.cfg)
+        if key is None:
+            return
+        self.gcs.sign_with(key)
+        sim = self._sim_link()
+        sim.counters = self.sim.counters  # the counters the reporter sums
+        self.sim = self.tick.sink = self.reporter.sim = sim
+        self.key = key
+
     def load_kernel(self) -> None:
         """Load the compiled tick `controller.kernel` asks for (ConfigError, exit 2, when it cannot be had)."""
         choice = self.cfg.controller.kernel
@@ -179,9 +208,11 @@ class Daemon:
         self.tick.controller.configure(self.params.live)
 
     def open(self) -> None:
-        """Load the stored parameters, bind the sim and GCS links, open the tlog and the state record, start
-        the telemetry; ParamStoreError for an unusable parameter file, LinkError when a port is taken,
-        OSError when a file cannot be opened."""
+        """Read the signing key, load the stored parameters, bind the sim and GCS links, open the tlog and the
+        state record, start the telemetry; ConfigError for an unusable signing key file (before anything is
+        opened), ParamStoreError for an unusable parameter file, LinkError when a port is taken, OSError when
+        a file cannot be opened."""
+        self.load_key()
         self.opened = True
         self.load_kernel()
         self.load_params()
@@ -208,7 +239,11 @@ class Daemon:
         self.running = False
 
     def shutdown(self) -> None:
-        """Rotors commanded to zero first, then final statistics, then close everything (each step guarded)."""
+        """Rotors commanded to zero first, then final statistics, then close everything (each step guarded).
+        A daemon whose `open()` stopped before it opened anything (an unusable key file) has nothing to stop:
+        no final statistics either (it never started)."""
+        if not self.opened:
+            return
         self.tick.stop_rotors(self.clock(), repeats=3)
         self.notifier.stopping()
         self.faults.delay("shutdown-delay")
@@ -330,6 +365,8 @@ class Daemon:
             if sim_fd in ready:  # answered while spinning: spin the full window next time
                 self._spin_hit = waiter.spin_hits > hits
                 self._on_sim(now)
+                if clk is None and rep.streams_due(now):  # lockstep: the states' sim time brought a stream due
+                    next_house = now
             ticked = clk is not None and now >= clk.next_deadline
             if ticked:
                 rep.record(tick.on_deadline(now, clk))
@@ -347,7 +384,7 @@ class Daemon:
                 self._publish(now)
                 rep.side_outputs(now)
                 self.notifier.watchdog(now)
-                next_house = min(rep.scheduler.next_time(self.params.live.streams, now + 0.005), now + 0.005)
+                next_house = min(rep.next_streams(now, now + 0.005), now + 0.005)
 
     def _on_sim(self, now: float) -> None:
         """The states the sim link received: one pass each (lockstep), its sample recorded, what it queued

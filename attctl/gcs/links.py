@@ -17,8 +17,10 @@ Who a link answers (`LinkPolicy`, the `links.*` configuration):
 
 How much (`LinkBudget`, `LinkSchedule`): each link has its own stream rates (MAV_CMD_SET_MESSAGE_INTERVAL
 changes the link it came in on; the ATC_SR_* parameters are every link's default) and a data rate in
-bytes/s shared by all its targets; when the streams would exceed it they slow down together (PX4's
-`Mavlink::update_rate_mult`), and the parameter transfers use what is left. `Peer` is who sent a
+bytes per wall second shared by all its targets; when the streams would exceed it they slow down together
+(PX4's `Mavlink::update_rate_mult`), and the parameter transfers use what is left. The streams are
+scheduled on the stream clock (sim time in lockstep: attctl.gcs.streams); liveness, timeouts, credit and
+budget are on the monotonic clock, every `now` here. `Peer` is who sent a
 message — the link, its address and ids, whether it is the remote or an admitted peer — and handlers
 answer through it.
 """
@@ -130,10 +132,11 @@ class LinkSchedule:
     """The stream state of one link, kept by `attctl.gcs.streams.StreamScheduler` once it is attached.
 
     overrides: stream → Hz set on this link by MAV_CMD_SET_MESSAGE_INTERVAL (0 = off; absent: the
-    ATC_SR_* parameter's rate); next_due: stream → monotonic s; due: the streams the scheduler's current
-    pass sends on this link; burst_bytes / burst_msgs: bytes and messages of one burst of each stream to
-    one target, as last sent; rate_mult: the factor (≤ 1) by which the streams are slowed to fit the data
-    rate."""
+    ATC_SR_* parameter's rate); next_due: stream → stream-clock s (`attctl.gcs.streams.StreamClock`: sim
+    time in lockstep, else monotonic); due: the streams the scheduler's current pass sends on this link;
+    burst_bytes / burst_msgs: bytes and messages of one burst of each stream to one target, as last sent;
+    rate_mult: the factor (≤ 1) by which the streams are slowed to fit the data rate (bytes per wall
+    second, whatever the stream clock's speed)."""
 
     def __init__(self) -> None:
         self.attached = False
@@ -301,16 +304,30 @@ class GcsLinks:
     def __init__(self, specs: tuple[LinkSpec, ...], sysid: int, compid: int, key: bytes | None, link_id: int,
                  tap: Callable[[bytes], None] | None = None, signing_clock: Callable[[], float] | None = None,
                  policy: LinkPolicy | None = None) -> None:
-        self.signing_state = None if key is None else (
-            SigningState(key) if signing_clock is None else SigningState(key, signing_clock))
+        self.sysid, self.compid, self.link_id = sysid, compid, link_id
+        self.signing_clock = signing_clock
+        self.signing_state: SigningState | None = None
         self.policy = policy if policy is not None else LinkPolicy()
         self.counters: Counter[str] = Counter()
-        self.links = tuple(GcsLink(s, mio.MavCodec(sysid, compid, link_id=(link_id + i) % 256,
-                                                   signing=self.signing_state), tap, self.policy, self.counters)
-                           for i, s in enumerate(specs))
+        self.links = tuple(GcsLink(s, self._codec(i), tap, self.policy, self.counters) for i, s in enumerate(specs))
         self.by_name = {lk.name: lk for lk in self.links}
-        self.signing = key is not None
+        self.signing = False
         self.last_heartbeat: tuple | None = None
+        if key is not None:
+            self.sign_with(key)
+
+    def _codec(self, i: int) -> mio.MavCodec:
+        return mio.MavCodec(self.sysid, self.compid, link_id=(self.link_id + i) % 256, signing=self.signing_state)
+
+    def sign_with(self, key: bytes) -> None:
+        """Turn signing on with `key` (before `open()`, before anything was sent or received: the daemon reads
+        its key file when it opens, not when it is built): one new `SigningState` and each link's codec
+        signing with its own link id."""
+        self.signing_state = (SigningState(key) if self.signing_clock is None
+                              else SigningState(key, self.signing_clock))
+        for i, lk in enumerate(self.links):
+            lk.codec = self._codec(i)
+        self.signing = True
 
     def __iter__(self) -> Iterator[GcsLink]:
         return iter(self.links)

@@ -4,8 +4,19 @@ The list of streams is `attctl.config.sections.STREAMS` (name, message, default 
 ATC_SR_* parameter); this module gives each its builder — a function of a `Snapshot`
 (what the vehicle is doing now, assembled by the service only when a stream is due)
 returning the message(s) to send as (message name, encode arguments). `StreamScheduler`
-keeps each stream's next due time on the monotonic clock, per GCS link once attached to them
+keeps each stream's next due time on the stream clock, per GCS link once attached to them
 (each link its own rates within its data rate).
+
+Two clocks. The *stream clock* (`StreamClock`) says which stream is due when: sim time in lockstep (a
+ground station sees each stream at its rate per sim second, whatever the plant's speed against the wall
+clock, as PX4's lockstep SITL sends on its simulated clock), the monotonic clock otherwise. HEARTBEAT,
+the link's liveness (`WALL_STREAMS`), and everything that protects a link against the network stay on
+the *monotonic* clock (`now`): ground stations' link-loss timers, peer liveness and timeouts,
+strangers' reply credit, the byte budget (`LinkBudget`, bytes per wall second) and the rate factor that
+keeps the streams within it, and the paced work. So when the stream clock runs faster than the wall clock
+(`sim.speed: max`), the streams' bytes per wall second grow by that factor and the rate factor may slow
+them: a ground station then sees fewer than the configured rate per sim second, by what the link's data
+rate (`links.data_rate`) leaves; within the budget it sees the configured rate.
 """
 
 from __future__ import annotations
@@ -36,10 +47,11 @@ class Snapshot:
     uptime_s: seconds since the daemon started (time_boot_ms / time_usec count from it);
     heartbeat: HEARTBEAT's (type, autopilot, base_mode, custom_mode, system_status);
     angles rad, rates rad/s (zeros before the first state); ref the reference flown; thrust_norm the
-    collective thrust / its maximum; controls the four normalised rotor commands; torque_cmd / torque
-    the law's demand and what the rotors realise (N·m); healthy: vehicle state fresh and no failsafe;
-    prearm_ok: arming would be allowed now, or the vehicle is armed; load_permille: loop compute time / period
-    × 1000; errors: inputs refused so far; lyapunov: the live Lyapunov certificate (None for laws without one).
+    collective thrust / its maximum; controls the normalised rotor commands, one per rotor (N ≤ 16 reported);
+    torque_cmd / torque the law's demand and what the rotors realise (N·m); healthy: vehicle state fresh and
+    no failsafe; prearm_ok: arming would be allowed now, or the vehicle is armed; load_permille: loop compute
+    time / period × 1000; errors: inputs refused so far; lyapunov: the live Lyapunov certificate (None for
+    laws without one).
     """
 
     uptime_s: float
@@ -48,7 +60,7 @@ class Snapshot:
     rates: Vec3
     ref: Reference
     thrust_norm: float
-    controls: tuple[float, float, float, float]
+    controls: tuple[float, ...]
     torque_cmd: Vec3
     torque: Vec3
     healthy: bool
@@ -98,13 +110,22 @@ def _attitude_target(s: Snapshot) -> list[Message]:
     return [("attitude_target", (s.time_boot_ms, 0, q, *(float(v) for v in s.ref.rate), float(s.thrust_norm)))]
 
 
+#: Outputs SERVO_OUTPUT_RAW carries (servo1..8, servo9..16 in its MAVLink 2 extension) and ACTUATOR_OUTPUT_STATUS.
+SERVO_OUTPUTS, ACTUATOR_OUTPUTS = 16, 32
+
+
 def _servo_output_raw(s: Snapshot) -> list[Message]:
-    pwm = [int(1000 + 1000 * min(1.0, max(0.0, c))) for c in s.controls] + [0] * 4
+    """The rotor commands as 1000–2000 µs on servo1..N (port 0; N ≤ 16, outputs beyond 16 are not reported),
+    unused outputs 0."""
+    pwm = [int(1000 + 1000 * min(1.0, max(0.0, c))) for c in s.controls[:SERVO_OUTPUTS]]
+    pwm += [0] * (SERVO_OUTPUTS - len(pwm))
     return [("servo_output_raw", (s.time_usec & 0xFFFFFFFF, 0, *pwm))]
 
 
 def _actuator_output_status(s: Snapshot) -> list[Message]:
-    return [("actuator_output_status", (s.time_usec, 4, [float(c) for c in s.controls] + [0.0] * 28))]
+    """active = N (the number of rotor commands), actuator[0..N-1] the normalised commands, the rest 0."""
+    out = [float(c) for c in s.controls[:ACTUATOR_OUTPUTS]]
+    return [("actuator_output_status", (s.time_usec, len(out), out + [0.0] * (ACTUATOR_OUTPUTS - len(out))))]
 
 
 def _debug_vect(s: Snapshot) -> list[Message]:
@@ -158,25 +179,95 @@ STREAMS_PER_CALL = 2
 #: Datagrams (messages × targets, both links) one `due` call may cause at most — one stream always goes,
 #: however many it takes: with links.max_peers bounded, no peer count makes one call long.
 DATAGRAMS_PER_CALL = 32
-#: How often (s) a link's rate factor is recomputed from its rates, burst sizes and target count.
+#: How often (monotonic s) a link's rate factor is recomputed from its rates, burst sizes, target count and
+#: the stream clock's speed against the wall clock.
 RATE_MULT_PERIOD = 0.25
+#: Lockstep: wall seconds without a vehicle state after which the stream clock runs on the wall clock (no
+#: plant yet, or it stopped: HEARTBEAT and the other streams keep going). Far above one plant step at any
+#: speed it is run at (1 ms of sim time at 0.01x real time is 0.1 s).
+STREAM_STALL_S = 0.25
+#: Streams scheduled on the monotonic clock whatever the stream clock: HEARTBEAT is the link's liveness (a
+#: ground station calls the vehicle lost after a few wall seconds without one, whatever the plant's speed).
+WALL_STREAMS = frozenset({"heartbeat"})
+
+
+class StreamClock:
+    """The clock the stream schedule runs on (s): sim time in lockstep, the monotonic clock otherwise.
+
+    In lockstep it advances by the sim time the vehicle states carry (`on_state`, each with the monotonic
+    time it arrived). Before the first state, and whenever no state has come for `stall` wall seconds, it
+    runs on the wall clock from where it stood; the next state carries on from there. It never goes back:
+    a plant restarting at t = 0 (a new run) or stepping backwards adds nothing, the clock goes on. Not
+    lockstep: `time(now)` is `now`. Pure: time comes in."""
+
+    def __init__(self, lockstep: bool, start: float, stall: float = STREAM_STALL_S) -> None:
+        self.lockstep = lockstep
+        self.stall = stall
+        self.base = 0.0  # the stream time at `at` (lockstep: 0 at `start`)
+        self.at = start - stall  # monotonic time of the newest state (before the first: runs free from start)
+        self.t: float | None = None  # sim time (s) of the newest state
+
+    def time(self, now: float) -> float:
+        """The stream time at monotonic `now`."""
+        if not self.lockstep:
+            return now
+        return self.base + max(0.0, now - self.at - self.stall)
+
+    def running_free(self, now: float) -> bool:
+        """True when the stream clock follows the wall clock at `now` (not lockstep, or no recent state)."""
+        return not self.lockstep or now - self.at > self.stall
+
+    def on_state(self, t: float, received: float) -> None:
+        """A vehicle state at sim time `t` (s) arrived at monotonic `received` (s)."""
+        if not self.lockstep:
+            return
+        free = max(0.0, received - self.at - self.stall)  # what the clock ran on its own since the last state
+        step = 0.0 if self.t is None or t < self.t else t - self.t
+        self.base += free + step
+        self.t, self.at = t, max(self.at, received)
 
 
 class StreamScheduler:
-    """Next due time (monotonic s) of each stream at its rate (Hz, 0 = off); streams start staggered.
+    """Next due time of each stream at its rate (Hz, 0 = off); streams start staggered.
+
+    The schedule runs on the stream clock `t` passed to `due` (module docstring; `t` defaults to `now`, the
+    monotonic time, which everything else here uses), but for the streams of `WALL_STREAMS` (HEARTBEAT: the
+    link's liveness, which ground stations time on their wall clock), which run on `now`. A stream clock
+    that goes back (a new plant run from t = 0) restarts the schedule from there, staggered again: no
+    stream waits for the old times.
 
     Alone it keeps one schedule. Attached to the GCS links (`attach`) it keeps one per link: each link runs
     a stream at its own rate (`LinkSchedule.overrides`, else the parameter's), slowed by the link's rate
-    factor so that all its streams together stay within `STREAM_SHARE` of its data rate (HEARTBEAT is
-    never slowed); `due` then returns the streams due on any link and marks, on each link, the ones it
-    sends there (`LinkSchedule.due`: `GcsLink.send` sends a stream message only on those links). The
-    paced work (`pace`: the parameter transfers, the receiver's backlogs) runs at every `due` call first."""
+    factor so that all its streams together stay within `STREAM_SHARE` of its data rate in bytes per wall
+    second (the streams' bytes per stream-clock second times the stream clock's speed against the wall
+    clock, measured every RATE_MULT_PERIOD; HEARTBEAT is never slowed); `due` then returns the streams due
+    on any link and marks, on each link, the ones it sends there (`LinkSchedule.due`: `GcsLink.send` sends a
+    stream message only on those links). The paced work (`pace`: the parameter transfers, the receiver's
+    backlogs) runs at every `due` call first. `next_at`: when (stream clock) the next stream of the stream
+    clock falls due, refreshed by every `due` call, `restart` and `attach` (a rate changed in between may
+    make it late, never early)."""
 
     def __init__(self, now: float = 0.0) -> None:
-        self.next_due = {sp.name: now + i * STREAM_PHASE_S for i, sp in enumerate(STREAMS)}
+        self.next_due = self._phased(now, now)
         self.links: tuple[GcsLink, ...] = ()
         self.paced: list[Callable[[float], None]] = []
-        self._mult_at = -1e18
+        self.t = now  # the stream clock at the latest `due` call
+        self.now = now  # the monotonic time then
+        self.next_at = now
+        self.restarts = 0  # schedules restarted because the stream clock went back
+        self._mult_at = -1e18  # monotonic time of the latest rate-factor update
+        self._mult_t = now  # the stream clock then
+
+    @staticmethod
+    def _phased(t: float, now: float, wall: dict[str, float] | None = None) -> dict[str, float]:
+        """Staggered due times from stream time `t`; the wall-clock streams' from `now` (or kept from `wall`)."""
+        out = {}
+        for i, sp in enumerate(STREAMS):
+            if sp.name in WALL_STREAMS:
+                out[sp.name] = wall[sp.name] if wall is not None else now + i * STREAM_PHASE_S
+            else:
+                out[sp.name] = t + i * STREAM_PHASE_S
+        return out
 
     def attach(self, links: Iterable[GcsLink], paced: Callable[[float], None] | None = None) -> None:
         """Schedule per link from now on (each link starts from the current phases)."""
@@ -184,6 +275,7 @@ class StreamScheduler:
         for lk in self.links:
             lk.schedule.attached = True
             lk.schedule.next_due = dict(self.next_due)
+        self.next_at = min(self.next_at, *(v for n, v in self.next_due.items() if n not in WALL_STREAMS))
         if paced is not None:
             self.pace(paced)
 
@@ -197,7 +289,9 @@ class StreamScheduler:
         return {name: (hz if name == "heartbeat" else sch.rate(name, rates) * mult)
                 for name, hz in rates.items()}
 
-    def _update_rate_mult(self, now: float, rates: dict[str, float]) -> None:
+    def _update_rate_mult(self, now: float, rates: dict[str, float], speed: float = 1.0) -> None:
+        """Each link's rate factor: its stream-clock streams' bytes per stream-clock second × `speed`
+        (stream-clock s per wall s) within STREAM_SHARE of its data rate (bytes per wall s), less HEARTBEAT's."""
         for lk in self.links:
             sch = lk.schedule
             n = len(lk.targets(now)) if lk.udp is not None else 1
@@ -207,32 +301,61 @@ class StreamScheduler:
                 if name == "heartbeat":
                     fixed += rates[name] * b
                 else:
-                    demand += sch.rate(name, rates) * b
+                    demand += sch.rate(name, rates) * b * speed
             room = max(0.0, STREAM_SHARE * lk.policy.data_rate - fixed)
             sch.rate_mult = 1.0 if demand <= room else room / demand
 
-    def due(self, now: float, rates: dict[str, float], limit: int = STREAMS_PER_CALL) -> list[str]:
-        """Up to `limit` streams due at `now`, the most overdue first; their next time is advanced by one
-        period (re-phased after a stall). The others stay due."""
+    def _speed(self, now: float, t: float) -> float:
+        """Stream-clock seconds per wall second since the last rate-factor update (1 when unknown)."""
+        wall = now - self._mult_at
+        if self._mult_at < -1e17 or wall <= 0.0 or t < self._mult_t:
+            return 1.0
+        return (t - self._mult_t) / wall
+
+    def _restart_schedule(self, t: float) -> None:
+        """The stream clock went back to `t`: every stream-clock schedule starts again from it, staggered."""
+        self.restarts += 1
+        self.next_due = self._phased(t, self.now, self.next_due)
+        for lk in self.links:
+            lk.schedule.next_due = self._phased(t, self.now, lk.schedule.next_due)
+        self._mult_t = t
+
+    def due(self, now: float, rates: dict[str, float], limit: int = STREAMS_PER_CALL,
+            t: float | None = None) -> list[str]:
+        """Up to `limit` streams due at stream time `t` (default: `now`; WALL_STREAMS at `now`), the most
+        overdue first; their next time is advanced by one period (re-phased after a stall). The others stay
+        due. `now` (monotonic s) is also for the links (targets, rate factor) and the paced work."""
+        t = now if t is None else t
+        if t < self.t:
+            self._restart_schedule(t)
+        self.t, self.now = t, now
         for fn in self.paced:
             fn(now)
         if not self.links:
-            return self._due_one(self.next_due, now, rates, limit)
-        if now - self._mult_at >= RATE_MULT_PERIOD:
-            self._mult_at = now
-            self._update_rate_mult(now, rates)
+            out = self._due_one(self.next_due, now, t, rates, limit)
+        else:
+            if now - self._mult_at >= RATE_MULT_PERIOD:
+                speed = self._speed(now, t)
+                self._mult_at, self._mult_t = now, t
+                self._update_rate_mult(now, rates, speed)
+            out = self._due_links(now, t, rates, limit)
+        self.next_at = self.next_time(rates, float("inf"))
+        return out
+
+    def _due_links(self, now: float, t: float, rates: dict[str, float], limit: int) -> list[str]:
         due_on: dict[str, list[tuple[GcsLink, float]]] = {}  # stream → (link, Hz) where it is due
-        first: dict[str, float] = {}  # stream → its earliest due time
+        lag: dict[str, float] = {}  # stream → how long it has been due (s of its clock), the most on any link
         for lk in self.links:
             nd = lk.schedule.next_due
             for name, hz in self.link_rates(lk, rates).items():
-                if hz > 0 and now >= nd[name]:
+                late = (now if name in WALL_STREAMS else t) - nd[name]
+                if hz > 0 and late >= 0:
                     due_on.setdefault(name, []).append((lk, hz))
-                    first[name] = min(first.get(name, nd[name]), nd[name])
+                    lag[name] = max(lag.get(name, late), late)
         targets = {lk.name: (len(lk.targets(now)) if lk.udp is not None else 1) for lk in self.links}
         out: list[str] = []
         cost = 0
-        for _, name in sorted((t, n) for n, t in first.items()):
+        for _, name in sorted((-late, n) for n, late in lag.items()):
             c = sum(lk.schedule.burst_msgs.get(name, 1) * targets[lk.name] for lk, _ in due_on[name])
             if out and (len(out) >= limit or cost + c > DATAGRAMS_PER_CALL):
                 break
@@ -240,39 +363,53 @@ class StreamScheduler:
             cost += c
         sent: dict[str, list[str]] = {lk.name: [] for lk in self.links}
         for name in out:
+            at = now if name in WALL_STREAMS else t
             for lk, hz in due_on[name]:
                 sch = lk.schedule
                 sent[lk.name].append(name)
                 nxt = sch.next_due[name] + 1.0 / hz
-                sch.next_due[name] = nxt if nxt > now else now + 1.0 / hz
+                sch.next_due[name] = nxt if nxt > at else at + 1.0 / hz
         for lk in self.links:
             lk.schedule.due = frozenset(sent[lk.name])
         return out
 
-    def _due_one(self, next_due: dict[str, float], now: float, rates: dict[str, float], limit: int) -> list[str]:
-        ready = sorted((next_due[name], name) for name, hz in rates.items() if hz > 0 and now >= next_due[name])
+    @staticmethod
+    def _due_one(next_due: dict[str, float], now: float, t: float, rates: dict[str, float],
+                 limit: int) -> list[str]:
+        clock = {name: (now if name in WALL_STREAMS else t) for name in rates}
+        ready = sorted((next_due[name] - clock[name], name) for name, hz in rates.items()
+                       if hz > 0 and clock[name] >= next_due[name])
         out = []
         for _, name in ready[:limit]:
             out.append(name)
             period = 1.0 / rates[name]
             nxt = next_due[name] + period
-            next_due[name] = nxt if nxt > now else now + period
+            next_due[name] = nxt if nxt > clock[name] else clock[name] + period
         return out
 
-    def next_time(self, rates: dict[str, float], default: float) -> float:
-        """When the next stream falls due (`default` if none runs)."""
+    def _times(self, rates: dict[str, float], wall: bool) -> list[float]:
         if not self.links:
-            times = [self.next_due[n] for n, hz in rates.items() if hz > 0]
-        else:
-            times = [lk.schedule.next_due[n] for lk in self.links
-                     for n, hz in self.link_rates(lk, rates).items() if hz > 0]
+            return [self.next_due[n] for n, hz in rates.items() if hz > 0 and (n in WALL_STREAMS) == wall]
+        return [lk.schedule.next_due[n] for lk in self.links
+                for n, hz in self.link_rates(lk, rates).items() if hz > 0 and (n in WALL_STREAMS) == wall]
+
+    def next_time(self, rates: dict[str, float], default: float) -> float:
+        """When (stream clock) the next stream of the stream clock falls due (`default` if none runs)."""
+        times = self._times(rates, False)
+        return min(times) if times else default
+
+    def next_wall_time(self, rates: dict[str, float], default: float) -> float:
+        """When (monotonic s) the next stream of WALL_STREAMS falls due (`default` if none runs)."""
+        times = self._times(rates, True)
         return min(times) if times else default
 
     def restart(self, names: Iterable[str], now: float, link: GcsLink | None = None) -> None:
-        """Send these streams at the next opportunity (a rate was changed), on `link` or everywhere."""
+        """Send these streams at the next `due` call (a rate was changed), on `link` or everywhere. `now` is
+        the caller's monotonic time; a stream-clock stream is due from the stream clock's latest time (`t`),
+        which the caller (a command handler) need not know."""
         names = tuple(names)
-        for n in names:
-            self.next_due[n] = now
-        for lk in self.links if link is None else (link,):
+        for lk_due in [self.next_due, *(lk.schedule.next_due for lk in (self.links if link is None else (link,)))]:
             for n in names:
-                lk.schedule.next_due[n] = now
+                lk_due[n] = now if n in WALL_STREAMS else self.t
+        if any(n not in WALL_STREAMS for n in names):
+            self.next_at = min(self.next_at, self.t)

@@ -1,7 +1,8 @@
 """Running under systemd (issue 15): a real daemon + SITL with `NOTIFY_SOCKET` and `WATCHDOG_USEC` set, as a
 `Type=notify` unit with `WatchdogSec=` gets them. The notification socket here is a real Unix datagram socket
 held by the test: READY=1 once the loop runs, WATCHDOG=1 pings at about half the interval while it flies,
-STOPPING=1 at shutdown; `--log-format json` gives one JSON object per line on stderr."""
+STOPPING=1 at shutdown; `--log-format json` gives one JSON object per line on stderr. And the service's start-up
+split (constructors do no I/O): `Daemon(...)` reads no file, `open()` reads the signing key file first."""
 
 from __future__ import annotations
 
@@ -10,7 +11,14 @@ import socket
 import time
 from pathlib import Path
 
+import pytest
 from testkit import Harness, recv
+
+from attctl import procs
+from attctl.config.schema import ConfigError, load_config
+from attctl.config.sections import AttctlConfig
+from attctl.daemon.service import Daemon
+from attctl.mavlink.signing import signing_key_from_file
 
 NOTIFY_TIMEOUT = 30.0
 
@@ -76,3 +84,50 @@ def test_no_notify_socket_no_notifications(harness: Harness, tmp_path: Path) -> 
     sitl = harness.sitl("sim.speed=1.0")
     d = harness.daemon(sitl, None, env={"NOTIFY_SOCKET": ""})
     assert d.ready and d.stop() == 0
+
+
+# ------------------------------------------------------------------ the signing key is read by open(), not built
+def _daemon_cfg(sim: socket.socket, gcs: socket.socket, off: socket.socket, *sets: str) -> AttctlConfig:
+    """A daemon's configuration sending to these held sockets; its own ports OS-chosen; no telemetry."""
+    ends = (("sim", sim), ("gcs", gcs), ("offboard", off))
+    links = [f"links.{n}=udpout:127.0.0.1:{procs.port_of(s)}" for n, s in ends]
+    return load_config(AttctlConfig, None, [*links, "links.gcs_local_port=0", "links.offboard_local_port=0",
+                                            "telemetry.enabled=false", "params.store=false", *sets])
+
+
+def test_daemon_constructor_reads_no_key_file_open_refuses_a_missing_one(tmp_path: Path) -> None:
+    """Constructors do no I/O: a Daemon whose signing.key_file does not exist is built without error; open()
+    refuses it with the message the daemon has always given (ConfigError "signing.key_file: ...", exit 2)
+    before it binds anything, and shutdown() then has nothing to stop."""
+    missing = tmp_path / "no-such.key"
+    with pytest.raises(OSError) as direct:
+        signing_key_from_file(missing)
+    with procs.udp_socket() as sim, procs.udp_socket() as gcs, procs.udp_socket() as off:
+        d = Daemon(_daemon_cfg(sim, gcs, off, f"signing.key_file={missing}"))  # no error: nothing read
+        assert d.key is None and not d.gcs.signing
+        with pytest.raises(ConfigError) as opened:
+            d.open()
+        assert str(opened.value) == f"signing.key_file: {direct.value}"
+        assert d.sim.link is None and all(lk.udp is None for lk in d.gcs)  # nothing bound
+        d.shutdown()
+        assert not d.opened
+
+
+def test_daemon_open_reads_the_key_and_signs_every_link(tmp_path: Path) -> None:
+    """The key read by open() signs the GCS links and the sim link: one signing state, a link id each."""
+    key = bytes(range(32))
+    key_file = tmp_path / "key.bin"
+    key_file.write_bytes(key)
+    key_file.chmod(0o600)
+    with procs.udp_socket() as sim, procs.udp_socket() as gcs, procs.udp_socket() as off:
+        d = Daemon(_daemon_cfg(sim, gcs, off, f"signing.key_file={key_file}"))
+        assert d.key is None and not d.sim.signed
+        try:
+            d.open()
+            assert d.key == key and d.gcs.signing and d.gcs.signing_state is not None
+            assert d.sim.signed and d.sim.codec.signing is d.gcs.signing_state  # one stream table for all links
+            assert d.tick.sink is d.sim and d.reporter.sim is d.sim
+            assert all(lk.codec.signing is d.gcs.signing_state for lk in d.gcs)
+            assert len({lk.codec.link_id for lk in d.gcs} | {d.sim.codec.link_id}) == 3  # a link id each
+        finally:
+            d.shutdown()

@@ -10,7 +10,10 @@
 #   to autonomous flying", EPFL thesis 3727, 2007: m 0.52 kg, l 0.232 m,
 #   thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s²); rotor_speed_max = 400 rad/s
 #   is our choice (about 2× the hover speed of 202 rad/s: thrust/weight ≈ 3.9).
-# controller: the paper's k1 = k2 = 2, 2s-1 = 1/7, l = 0.1 (smoothing_width), 1 kHz.
+#   preset: the rotor layout (paper_plus = eq. (4) as printed; quad_x, quad_plus, hexa_x in PX4's rotor
+#   order; hummingbird = RotorPy's vehicle; custom = the rotors list, PX4's CA_ROTORn_*): docs/airframes.md.
+# controller: the paper's k1 = k2 = 2, 2s-1 = 1/7, l = 0.1 (smoothing_width), 1 kHz; airmode as PX4's
+#   MC_AIRMODE (0: thrust only ever reduced to make room); failed_rotors: rotors the allocation leaves out.
 airframe:
   inertia:
   - 0.00383
@@ -28,6 +31,8 @@ airframe:
   yaw_ratio: 0.023961661341853034
   rotor_speed_min: 0.0
   rotor_speed_max: 400.0
+  preset: paper_plus
+  rotors: []
 controller:
   law: nftbsc
   k1: 2.0
@@ -45,6 +50,8 @@ controller:
   spin_us: 300.0
   lockstep_spin_us: 500.0
   cpu_affinity: []
+  airmode: 0
+  failed_rotors: []
   kernel: python
 reference:
   bandwidth: 8.0

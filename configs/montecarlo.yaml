@@ -21,7 +21,10 @@ seed: 20260101             # root seed; batch b, parameter j draws from SeedSequ
 batch_size: 2500           # runs per batch: part of the study's identity (with seed); --workers is not
 duration: 10.0             # horizon, s (a whole number of every control period)
 plant_substeps: 1          # RK4 steps per control period
-allocation: eq4            # eq4: bounded eq. (4) allocation with desaturation; ideal: torques as commanded
+allocation: eq4            # eq4: bounded allocation with desaturation (eq. (4) on the paper_plus airframe, PX4's
+                           #   sequential desaturation on the others); ideal: torques as commanded
+airmode: 0                 # PX4's MC_AIRMODE of that allocation on airframes other than paper_plus: 0 disabled
+                           #   (PX4's default), 1 roll/pitch, 2 roll/pitch/yaw (paper_plus: must stay 0)
 max_rate: 100.0            # |body rate| (rad/s) beyond which a run counts as diverged (and is frozen)
 gains:                     # shared by the three laws: the paper's k1 = k2 = 2, 2s-1 = 1/7, l = 0.1 rad
   k1: 2.0
@@ -33,7 +36,9 @@ gains:                     # shared by the three laws: the paper's k1 = k2 = 2, 
 # airframe: the NOMINAL airframe (what the law knows and the plant's base values) is the
 #   controller's `airframe` section of configs/default.yaml (attctl.config.sections.AirframeConfig:
 #   section IV inertia, k4..k6, Jr = 6e-5, Ω_r = 10; EPFL OS4 mass, arm, c, b; Ω_max 400 rad/s);
-#   give an `airframe:` mapping here, with the same keys, to change it.
+#   give an `airframe:` mapping here, with the same keys, to change it. Its `preset` picks the rotors:
+#   paper_plus (the default: eq. (4), compiled kernels with numba) or quad_x, quad_plus, hexa_x,
+#   hummingbird, custom (`rotors`): PX4's allocation on that N-rotor geometry, in numpy (docs/montecarlo.md).
 draws:
   # true/nominal inertia per axis: ±20 % model error (the paper's "future work": inertia variation;
   # CAD estimates against a bifilar-pendulum measurement typically differ by 10–20 %)
@@ -57,7 +62,7 @@ draws:
   control_period: {kind: choice, values: [0.001, 0.002, 0.004], weights: [0.6, 0.25, 0.15]}
   # first-order rotor lag τ Ω̇ = Ω_cmd − Ω, s (small brushless rotors: 5–50 ms)
   rotor_lag_tau: {kind: uniform, low: 0.005, high: 0.05}
-  # rotor-speed limits of the eq. (4) allocation, rad/s (hover is 201.8 rad/s, nominal Ω_max 400;
+  # rotor-speed limits of the allocation, rad/s (hover is 201.8 rad/s, nominal Ω_max 400;
   # Ω_max varies ±15 % with battery voltage, from a sagging to a fresh pack, and motor spread)
   rotor_speed_min: {kind: const, value: 0.0}
   rotor_speed_max: {kind: uniform, low: 340.0, high: 460.0}

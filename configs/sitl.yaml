@@ -43,10 +43,12 @@ airframe:
   yaw_ratio: 0.023961661341853034  # b of eq. (4), m
   rotor_speed_min: 0.0     # rad/s (armed rotors never go below)
   rotor_speed_max: 400.0   # Ω_max, rad/s: controls[i] = Ω_i / Ω_max
+  preset: paper_plus       # rotor layout: paper_plus | quad_x | quad_plus | hexa_x | hummingbird | custom
+  rotors: []               # preset custom: PX4's CA_ROTORn_* per rotor (docs/airframes.md)
 
 plant:
   model: paper             # paper: eqs. (1)-(3) as printed (p,q,r = Euler rates) | rigid_body: quaternion state
-  residual: constant       # Ω_r: constant (airframe.residual_rotor_speed) | rotors (Ω1−Ω2+Ω3−Ω4)
+  residual: constant       # Ω_r: constant (airframe.residual_rotor_speed) | rotors (Σ sᵢΩᵢ by spin; Ω1−Ω2+Ω3−Ω4)
   signed_drag: null        # drag k·ω|ω| (true) or k·ω² as printed (false); null: paper false, rigid_body true
   substeps: 1              # RK4 steps per sim.dt
   backend: scalar          # scalar: float steppers (fast) | numpy: sitl.plant.paper_step / rigid_body_step
@@ -81,7 +83,7 @@ faults:
     inertia_scale: [1.0, 1.0, 1.0]
     drag_scale: [1.0, 1.0, 1.0]
   rotor:                   # weakened or failed rotor
-    index: 0               # rotor 1..4 of eq. (4) (1 aft, 2 left, 3 front, 4 right); 0 = none
+    index: 0               # rotor 1..n in the airframe's output order (paper_plus: 1 aft, 2 left, 3 front, 4 right); 0 = none
     efficiency: 1.0        # thrust and reaction-torque factor; 0 = failed (stopped)
     start: 0.0             # sim time the fault begins, s
 

@@ -210,7 +210,8 @@ class MismatchConfig:
 class RotorFaultConfig:
     """A weakened (0 < efficiency < 1) or failed (0: thrust 0, rotor stopped) rotor."""
 
-    index: int = field_(0, lo=0, hi=4, doc="rotor 1..4 of eq. (4) (1 aft, 2 left, 3 front, 4 right); 0 = none")
+    index: int = field_(0, lo=0, hi=8, doc="rotor 1..n in the airframe's output order (paper_plus: eq. (4)'s 1 aft, "
+                                          "2 left, 3 front, 4 right; PX4's order for the others); 0 = none")
     efficiency: float = field_(1.0, lo=0.0, hi=1.0, doc="thrust and reaction torque factor")
     start: float = field_(0.0, lo=0.0, hi=1e7, doc="sim time the fault begins, s")
 
@@ -257,6 +258,11 @@ class SitlConfig:
     faults: FaultsConfig = field_(FaultsConfig())
     truth: TruthConfig = field_(TruthConfig())
     signing: SigningConfig = field_(SigningConfig())
+
+    def validate(self) -> None:
+        n = self.airframe.geometry().n
+        if self.faults.rotor.index > n:
+            raise ValueError(f"faults.rotor.index: {self.faults.rotor.index} but the airframe has {n} rotors")
 
 
 def load_sitl_config(path: str | Path | None = None, sets: tuple[str, ...] | list[str] = ()) -> SitlConfig:

@@ -99,7 +99,7 @@ class SitlServer:
         self.sock: socket.socket = self.link.sock
         self.port = self.link.local_address[1]
         self.latch = ClientLatch(cfg, self.sock, self.counters, self.log)
-        self.wire = SitlWire(cfg.sim.sysid, cfg.sim.compid, self.signing, cfg.signing.link_id)
+        self.wire = SitlWire(cfg.sim.sysid, cfg.sim.compid, self.signing, cfg.signing.link_id, self.vehicle.n)
         self.outbox = Outbox(cfg, self.sock, self.latch, self.wire, self.vehicle, self.counters)
         self.intake = Intake(cfg, self.wire, self.latch, policy, self.counters, self._on_new_client)
         self.stop = False
@@ -167,7 +167,7 @@ class SitlServer:
             self._last_sent = time.monotonic()
 
     def _apply(self, controls: Sequence[float], mode: int) -> None:
-        c = sanitise(controls, self.counters)
+        c = sanitise(controls, self.counters, self.vehicle.n)
         self.vehicle.set_command(c, bool(mode & ARMED_FLAG))
 
     # -- housekeeping -------------------------------------------------------------
@@ -342,7 +342,7 @@ class SitlServer:
             if not timed_out and now - last_cmd > cmd_timeout:
                 timed_out = True
                 self.counters.command_timeouts += 1
-                veh.set_command((0.0, 0.0, 0.0, 0.0), veh.armed)
+                veh.set_command((0.0,) * veh.n, veh.armed)
                 self.log.write(f"sitl: no command for {cmd_timeout:g} s: rotors to 0\n")
                 self.log.flush()
             # Integrate up to the wall clock.

@@ -12,8 +12,8 @@ over [t_k, t_k + dt):
   u1                 collective thrust from the rotors, N
   u2 u3 u4           rotor torques (eq. 4 forward), N·m
   dx dy dz           external disturbance torque, N·m
-  w1 w2 w3 w4        rotor speeds applied (mean over the step), rad/s
-  c1 c2 c3 c4        normalised commands in force (after NaN/clamp handling)
+  w1 .. wn           rotor speeds applied (mean over the step), rad/s, n rotors in the airframe's order
+  c1 .. cn           normalised commands in force (after NaN/clamp handling)
   armed              1 when the command in force was armed, else 0
 CSV has this header line; NPZ holds one array per column name.
 With `truth.zenoh`, the same rows are also published as JSON objects (one key per
@@ -30,25 +30,33 @@ import numpy as np
 
 from sitl.config import SitlConfig
 
-TRUTH_COLUMNS = ("step", "t", "phi", "theta", "psi", "p", "q", "r", "qw", "qx", "qy", "qz",
-                 "u1", "u2", "u3", "u4", "dx", "dy", "dz", "w1", "w2", "w3", "w4",
-                 "c1", "c2", "c3", "c4", "armed")
+
+def truth_columns(n_rotors: int = 4) -> tuple[str, ...]:
+    """The truth record's columns for an airframe of `n_rotors` rotors."""
+    return ("step", "t", "phi", "theta", "psi", "p", "q", "r", "qw", "qx", "qy", "qz",
+            "u1", "u2", "u3", "u4", "dx", "dy", "dz", *(f"w{i}" for i in range(1, n_rotors + 1)),
+            *(f"c{i}" for i in range(1, n_rotors + 1)), "armed")
+
+
+#: The columns of a four-rotor airframe's truth record.
+TRUTH_COLUMNS = truth_columns(4)
 
 
 class TruthRecorder:
-    """Writes TRUTH_COLUMNS rows to .csv (streamed) or .npz (written at close)."""
+    """Writes truth rows (`truth_columns(n_rotors)`) to .csv (streamed) or .npz (written at close)."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, n_rotors: int = 4) -> None:
         self.path = Path(path)
+        self.columns = truth_columns(n_rotors)
         self.npz = self.path.suffix.lower() == ".npz"
         self.rows: list[tuple] = []
         self._f: TextIO | None = None
         if not self.npz:
             self._f = open(self.path, "w")  # noqa: SIM115 — open for the server's lifetime
-            self._f.write(",".join(TRUTH_COLUMNS) + "\n")
+            self._f.write(",".join(self.columns) + "\n")
 
     def write(self, row: tuple) -> None:
-        """One row (a tuple in TRUTH_COLUMNS order)."""
+        """One row (a tuple in `columns` order)."""
         if self._f is not None:
             self._f.write(",".join(map(repr, row)) + "\n")
         else:
@@ -60,8 +68,8 @@ class TruthRecorder:
             self._f.close()
             self._f = None
         elif self.npz:
-            arr = np.asarray(self.rows, dtype=float).reshape(-1, len(TRUTH_COLUMNS))
-            np.savez(self.path, **{c: arr[:, i] for i, c in enumerate(TRUTH_COLUMNS)})
+            arr = np.asarray(self.rows, dtype=float).reshape(-1, len(self.columns))
+            np.savez(self.path, **{c: arr[:, i] for i, c in enumerate(self.columns)})
             self.npz = False
 
 
@@ -75,7 +83,9 @@ class TruthOutput:
 
     def __init__(self, cfg: SitlConfig) -> None:
         self.cfg = cfg
-        self.recorder = TruthRecorder(cfg.truth.file) if cfg.truth.file else None
+        n = cfg.airframe.geometry().n
+        self.columns = truth_columns(n)
+        self.recorder = TruthRecorder(cfg.truth.file, n) if cfg.truth.file else None
         self.telemetry: Any = None
         self._decimation = cfg.truth.decimation
         self._tm_every = 1
@@ -95,11 +105,11 @@ class TruthOutput:
         self.active = True
 
     def write(self, row: tuple) -> None:
-        """One step's row (TRUTH_COLUMNS; row[0] is the step index k)."""
+        """One step's row (`columns`; row[0] is the step index k)."""
         if self.recorder is not None and row[0] % self._decimation == 0:
             self.recorder.write(row)
         if self.telemetry is not None and row[0] % self._tm_every == 0:
-            self.telemetry.publish("truth", dict(zip(TRUTH_COLUMNS, (float(v) for v in row), strict=True)))
+            self.telemetry.publish("truth", dict(zip(self.columns, (float(v) for v in row), strict=True)))
 
     def close(self) -> None:
         """Write and close the file (an .npz is written here), then stop Zenoh."""

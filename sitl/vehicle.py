@@ -3,12 +3,14 @@
 `sitl.server.SitlServer` wraps one `Vehicle` in the UDP MAVLink endpoint; the
 benchmarks step one directly.
 
-Plant per step (see sitl/plant.py): normalised commands → rotor target speeds,
-bounded to [Ω_min, Ω_max] (airframe) → first-order lag (`rotor.time_constant`,
-exact exponential; the step's mean speed is applied) → torques [u2, u3, u4] by
-eq. (4) forward (`attctl.core.allocation`, per-rotor efficiency from `faults.rotor`) →
-RK4 of the `paper` or `rigid_body` model with the torque, the external
-disturbance and Ω_r (constant or Ω1−Ω2+Ω3−Ω4) held over the step.
+Plant per step (see sitl/plant.py): normalised commands (one per rotor, the airframe's output
+order) → rotor target speeds, bounded to [Ω_min, Ω_max] (airframe) → first-order lag
+(`rotor.time_constant`, exact exponential; the step's mean speed is applied) → torques
+[u2, u3, u4] and thrust from the airframe's rotor geometry (`airframe.preset` / `airframe.rotors`:
+PX4's effectiveness, attctl.core.geometry; for paper_plus eq. (4) forward; per-rotor efficiency
+from `faults.rotor`) → RK4 of the `paper` or `rigid_body` model with the torque, the external
+disturbance and Ω_r (constant, or Σ sᵢΩᵢ with sᵢ the spin of rotor i: Ω1−Ω2+Ω3−Ω4 for paper_plus)
+held over the step.
 
 Faults (`faults.*`, seeded by `faults.seed`, reproducible): sensor noise and bias
 on the reported angles and rates; the reported state delayed by `delay_steps`
@@ -21,7 +23,7 @@ The initial state is `initial`'s (sitl/config.py): at rest unless a preset or va
 otherwise.
 
 The truth row of a step (`step(record=True)`) has the columns of
-`sitl.truth.TRUTH_COLUMNS`.
+`sitl.truth.truth_columns(n)` of its n rotors.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ import numpy as np
 
 from attctl.core.allocation import wrench_scalar
 from attctl.core.angles import euler_to_quat_scalar, quat_to_euler_scalar, wrap_angle_scalar
-from attctl.core.model import residual_from_rotors_scalar
 from attctl.core.rotors import ScalarRotorLag, rotor_target_speed_scalar
 from sitl.config import SitlConfig
 from sitl.plant import (
@@ -87,16 +88,26 @@ class Vehicle:
             self.x = [*euler_to_quat_scalar(*ini.angles0), *ini.rates0]
         self.residual_from_rotors = cfg.plant.residual == "rotors"
         self.omega_r_const = float(af.residual_rotor_speed)
-        # Rotors and eq. (4) forward.
-        self.c = float(af.thrust_coeff)
-        self.arm_length, self.yaw_ratio = float(af.arm_length), float(af.yaw_ratio)
+        # Rotors and their wrench (the airframe's geometry, attctl.core.geometry: PX4's effectiveness per unit
+        # a_i = (Ω_i/Ω_max)², so rotor i gives thrust ct_i·a_i along its axis).
+        self.geometry = af.geometry()
+        self.n = n = self.geometry.n
         self.w_min, self.w_max = float(af.rotor_speed_min), float(af.rotor_speed_max)
+        E = self.geometry.effectiveness()
+        inv_w2 = 1.0 / (self.w_max * self.w_max)
+        # per rotor, per unit Ω² (rad²/s²): (Mx, My, Mz N·m, thrust along body −z N)
+        self._wrench = [(float(E[0, i]) * inv_w2, float(E[1, i]) * inv_w2, float(E[2, i]) * inv_w2,
+                         -float(E[5, i]) * inv_w2) for i in range(n)]
+        self._spin = self.geometry.spin
+        # eq. (4) as printed for its own layout (paper_plus): the same arithmetic as the paper's reproduction
+        self._eq4 = (float(af.thrust_coeff), float(af.arm_length), float(af.yaw_ratio)) \
+            if af.model().is_paper_plus else None
         self.lag = ScalarRotorLag(cfg.rotor.time_constant, self.dt)
-        self.speed = [float(ini.rotor_speed)] * 4
-        self.target = [0.0] * 4
-        self.command = (0.0, 0.0, 0.0, 0.0)
+        self.speed = [float(ini.rotor_speed)] * n
+        self.target = [0.0] * n
+        self.command: tuple[float, ...] = (0.0,) * n
         self.armed = False
-        self.eff = [1.0] * 4
+        self.eff = [1.0] * n
         # Faults.
         tq = f.torque
         self._dist_kind = tq.kind
@@ -113,12 +124,12 @@ class Vehicle:
         self._rng = np.random.default_rng([f.seed, 0])
         self._delay: deque | None = deque(maxlen=f.delay_steps + 1) if f.delay_steps > 0 else None
         self.state_clamped = 0
-        self.last_applied = (0.0,) * 3, 0.0, (0.0,) * 3, (0.0,) * 4
+        self.last_applied = (0.0,) * 3, 0.0, (0.0,) * 3, (0.0,) * self.n
         self._obs = self._make_obs()
 
     # -- inputs ---------------------------------------------------------------
-    def set_command(self, c: tuple[float, float, float, float], armed: bool) -> None:
-        """Normalised commands Ω_i/Ω_max, already finite and within [0, 1]."""
+    def set_command(self, c: tuple[float, ...], armed: bool) -> None:
+        """Normalised commands Ω_i/Ω_max (one per rotor, output order), already finite and within [0, 1]."""
         self.command = c
         self.armed = armed
         self.target = rotor_target_speed_scalar(c, self.w_min, self.w_max, armed)
@@ -161,12 +172,27 @@ class Vehicle:
                 target = list(target)
                 target[rf] = 0.0
         self.speed, mean = self.lag.step(self.speed, target)
-        c = self.c
-        e0, e1, e2, e3 = self.eff
-        w0, w1, w2, w3 = mean
-        t0, t1, t2, t3 = c * e0 * w0 * w0, c * e1 * w1 * w1, c * e2 * w2 * w2, c * e3 * w3 * w3
-        u1, torque = wrench_scalar(t0, t1, t2, t3, self.arm_length, self.yaw_ratio)
-        omega_r = residual_from_rotors_scalar(w0, w1, w2, w3) if self.residual_from_rotors else self.omega_r_const
+        if self._eq4 is not None:
+            c, arm, yaw = self._eq4
+            e0, e1, e2, e3 = self.eff
+            w0, w1, w2, w3 = mean
+            u1, torque = wrench_scalar(c * e0 * w0 * w0, c * e1 * w1 * w1, c * e2 * w2 * w2, c * e3 * w3 * w3,
+                                       arm, yaw)
+        else:
+            mx = my = mz = u1 = 0.0
+            for (ex, ey, ez, ef), e, w in zip(self._wrench, self.eff, mean, strict=True):
+                a = e * w * w
+                mx += ex * a
+                my += ey * a
+                mz += ez * a
+                u1 += ef * a
+            torque = (mx, my, mz)
+        if self.residual_from_rotors:
+            omega_r = 0.0
+            for s_i, w in zip(self._spin, mean, strict=True):
+                omega_r += s_i * w
+        else:
+            omega_r = self.omega_r_const
         dist = self.disturbance(t) if self._dist_kind != "none" else _ZERO3
         row = None
         if record:

@@ -4,10 +4,11 @@
   pitch, yaw Euler ZYX wrapped to (−π, π], rad; rollspeed/pitchspeed/yawspeed = body
   rates p, q, r in rad/s) followed by `HIL_STATE_QUATERNION` (time_usec = sim time
   in µs exactly, attitude_quaternion [w, x, y, z] of body FRD w.r.t. NED, the body
-  rates in rad/s; every other field 0). `HEARTBEAT`: MAV_TYPE_QUADROTOR,
+  rates in rad/s; every other field 0). `HEARTBEAT`: MAV_TYPE_QUADROTOR (HEXAROTOR, … by rotor count),
   MAV_AUTOPILOT_GENERIC, ids `sim.sysid` / `sim.compid`.
-- Input: `HIL_ACTUATOR_CONTROLS`, controls[0..3] = Ω_i/Ω_max ∈ [0, 1] for rotors 1–4
-  of eq. (4) (1 aft, 2 left, 3 front, 4 right); without MAV_MODE_FLAG_SAFETY_ARMED
+- Input: `HIL_ACTUATOR_CONTROLS`, controls[0..n-1] = Ω_i/Ω_max ∈ [0, 1] for the airframe's n rotors in
+  its output order (paper_plus: eq. (4)'s 1 aft, 2 left, 3 front, 4 right; quad_x, quad_plus, hexa_x:
+  PX4's motor order); without MAV_MODE_FLAG_SAFETY_ARMED
   in `mode` all rotors are commanded to 0. NaN → 0, ±inf and out-of-range values
   clamped to [0, 1]; each kind counted (`sanitise`).
 
@@ -23,7 +24,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec
+from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec, vehicle_type
 from attctl.mavlink.signing import SigningState
 from sitl.counters import SitlCounters
 
@@ -32,14 +33,22 @@ ARMED_FLAG = MAV.MAV_MODE_FLAG_SAFETY_ARMED  # in HIL_ACTUATOR_CONTROLS.mode and
 Actuation = tuple[int, Sequence[float], int]
 
 
-def sanitise(values: Sequence[float], counters: SitlCounters) -> tuple[float, float, float, float]:
-    """The first four controls as floats in [0, 1]: NaN → 0 and ±inf / out-of-range clipped, each counted."""
-    if len(values) >= 4:
+def sanitise(values: Sequence[float], counters: SitlCounters, n: int = 4) -> tuple[float, ...]:
+    """The first `n` controls (one per rotor) as floats in [0, 1]: NaN → 0 and ±inf / out-of-range clipped, each
+    counted; missing ones 0."""
+    if n == 4 and len(values) >= 4:
         c0, c1, c2, c3 = values[0], values[1], values[2], values[3]
         if 0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0:  # NaN fails
             return (float(c0), float(c1), float(c2), float(c3))
+    head = values[:n]
+    if len(head) == n:
+        for v in head:
+            if not (0.0 <= v <= 1.0):  # NaN fails
+                break
+        else:
+            return tuple([float(v) for v in head])
     out = []
-    for v in values[:4]:
+    for v in head:
         if v != v:  # NaN
             counters.nonfinite_controls += 1
             v = 0.0
@@ -50,17 +59,19 @@ def sanitise(values: Sequence[float], counters: SitlCounters) -> tuple[float, fl
                 counters.out_of_range_controls += 1
             v = 0.0 if v < 0.0 else 1.0
         out.append(float(v))
-    while len(out) < 4:
+    while len(out) < n:
         out.append(0.0)
-    return (out[0], out[1], out[2], out[3])
+    return tuple(out)
 
 
 class SitlWire:
     """Packs the state and heartbeat datagrams and reads the actuator ones, with ids `sysid` / `compid`
     (signed by `signing` when it is not None, on link `link_id`)."""
 
-    def __init__(self, sysid: int, compid: int, signing: SigningState | None, link_id: int) -> None:
+    def __init__(self, sysid: int, compid: int, signing: SigningState | None, link_id: int,
+                 n_rotors: int = 4) -> None:
         self.signed = signing is not None
+        self.mav_type = vehicle_type(n_rotors)
         self.codec = MavCodec(sysid, compid, signing=signing, link_id=link_id)
         self.enc = FastEncoder(sysid, compid)
         self._pack_att = self.enc.packer("attitude")
@@ -86,9 +97,9 @@ class SitlWire:
         """Our HEARTBEAT: HIL enabled, armed as the vehicle is."""
         base = MAV.MAV_MODE_FLAG_HIL_ENABLED | (ARMED_FLAG if armed else 0)
         if self.signed:
-            return self.codec.encode("heartbeat", MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, base, 0,
+            return self.codec.encode("heartbeat", self.mav_type, MAV.MAV_AUTOPILOT_GENERIC, base, 0,
                                      MAV.MAV_STATE_ACTIVE)
-        return self._pack_hb(0, MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_GENERIC, base, MAV.MAV_STATE_ACTIVE, 3)
+        return self._pack_hb(0, self.mav_type, MAV.MAV_AUTOPILOT_GENERIC, base, MAV.MAV_STATE_ACTIVE, 3)
 
     def fast_actuator(self, data: bytes) -> Actuation | None:
         """The fast path: `data` as one unsigned HIL_ACTUATOR_CONTROLS, None when it is anything else."""
@@ -96,7 +107,7 @@ class SitlWire:
         if r is None:
             return None
         v = r[2]
-        return (v[0], v[2:6], v[18])
+        return (v[0], v[2:18], v[18])
 
     def decode(self, data: bytes, counters: SitlCounters,
                admits: Callable[[MavCodec, Any], bool] | None) -> tuple[list[Actuation], bool]:

@@ -45,6 +45,9 @@ Figures (µs unless said; each `{median, p99, max}` over repeated runs unless sa
                    lockstep step; 1.0 would be a step costing no more than the bare round trip).
                    meta.cpu_model and meta.cpus name the host.
 
+`attctl bench --airframes [--quick]` measures only tick_as_wired_us (python and numba) and the lockstep factor for
+the airframe presets paper_plus, quad_x and hexa_x, one after the other in one run.
+
 The closed-loop parts start `python -m attctl sitl` and `python -m attctl run` as child processes
 (attctl.procs: the SITL binds an OS-chosen loopback port and reports it, the daemon's links send to
 sockets held by the bench) and always stop them (SIGTERM, then SIGKILL) before returning. `--quick` keeps the whole
@@ -109,7 +112,33 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="attctl bench", description="attctl performance figures.")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
     p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter runs (under ~60 s)")
+    p.add_argument("--airframes", action="store_true",
+                   help="only the per-airframe figures (paper_plus, quad_x, hexa_x): the tick as wired (python, "
+                        "numba) and the lockstep factor, in one run so that they compare")
     return p
+
+
+#: The airframes `--airframes` measures.
+AIRFRAMES = ("paper_plus", "quad_x", "hexa_x")
+
+
+def airframe_bench(quick: bool, log: Callable[[str], None]) -> dict:
+    """Per airframe preset: tick_as_wired_us and tick_as_wired_numba_us (medians, p99), lockstep
+    realtime_factor_1khz (median over runs), measured one preset after the other in one run."""
+    prof = PROFILES["quick" if quick else "full"]
+    numba = importlib.util.find_spec("numba") is not None
+    out: dict[str, Any] = {}
+    for name in AIRFRAMES:
+        sets = [f"airframe.preset={name}"]
+        log(f"bench: airframe {name} ...")
+        fig: dict[str, Any] = {"tick_as_wired_us": daemon_tick_figure(prof["daemon_ticks"], "python", sets)}
+        fig["tick_as_wired_numba_us"] = daemon_tick_figure(prof["daemon_ticks"], "numba", sets) if numba else None
+        fig["lockstep_realtime_factor_1khz"] = lockstep_figures(
+            prof["lockstep_runs"], prof["lockstep_s"], both_set=sets)["realtime_factor_1khz"] \
+            if server_available() else None
+        out[name] = fig
+    return {"airframes": out, "meta": {"quick": quick, "cpus": os.cpu_count(), "cpu_model": host()["cpu_model"],
+                                       "numba": numba, "loadavg": " ".join(f"{x:.2f}" for x in os.getloadavg())}}
 
 
 def run_bench(quick: bool, log: Callable[[str], None]) -> dict:
@@ -223,6 +252,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"attctl bench: --json: directory {parent} does not exist", file=sys.stderr)
             return 2
     t0 = time.perf_counter()
+    if args.airframes:
+        doc = airframe_bench(args.quick, lambda s: print(s, file=sys.stderr, flush=True))
+        for name, fig in doc["airframes"].items():
+            py, nb = fig["tick_as_wired_us"], fig["tick_as_wired_numba_us"]
+            print(f"{name:<11} tick as wired {py['median']:6.1f} µs (numba {nb['median'] if nb else float('nan'):6.1f})"
+                  f"  lockstep {fig['lockstep_realtime_factor_1khz'] or float('nan'):5.2f}× real time")
+        if args.json:
+            Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+        return 0
     doc = run_bench(args.quick, lambda s: print(s, file=sys.stderr, flush=True))
     doc["meta"]["wall_s"] = time.perf_counter() - t0
     doc["meta"]["loadavg_end"] = " ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -11,7 +11,7 @@ import os
 import signal
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -154,15 +154,17 @@ def dedicated_cpu() -> tuple[list[str], set[int] | None]:
     return [f"controller.cpu_affinity=[{last_cpu}]"], set(range(last_cpu)) & os.sched_getaffinity(0) or None
 
 
-def lockstep_figures(runs: int, duration: float, pinned: bool = False, kernel: str = "python") -> dict[str, float]:
+def lockstep_figures(runs: int, duration: float, pinned: bool = False, kernel: str = "python",
+                     both_set: Sequence[str] = ()) -> dict[str, float]:
     """Lockstep at sim.speed=max, 1 kHz: state-record rows per wall second (median over runs). `pinned`: the
-    daemon on a CPU of its own (`dedicated_cpu`); `kernel`: its controller.kernel."""
+    daemon on a CPU of its own (`dedicated_cpu`); `kernel`: its controller.kernel; `both_set`: overrides for
+    the daemon and the SITL alike (e.g. airframe.preset)."""
     rates = []
     pin, others = dedicated_cpu() if pinned else ([], None)
-    daemon_set = ["controller.rate_hz=1000", f"controller.kernel={kernel}", *pin]
+    daemon_set = ["controller.rate_hz=1000", f"controller.kernel={kernel}", *pin, *both_set]
     for _ in range(runs):
         with tempfile.TemporaryDirectory(prefix="attctl-bench-") as tmp:
-            loop = ClosedLoop(Path(tmp), ["sim.speed=max"], daemon_set, duration, others)
+            loop = ClosedLoop(Path(tmp), ["sim.speed=max", *both_set], daemon_set, duration, others)
             marks: list[tuple[float, int]] = []
             rows = LineCounter(loop.csv)
 

@@ -7,6 +7,7 @@ import contextlib
 import importlib
 import os
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -120,11 +121,12 @@ def micro_figures(samples: int) -> dict[str, Any]:
     }
 
 
-def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] | None:
+def daemon_tick_figure(ticks: int, kernel: str = "python", sets: Sequence[str] = ()) -> dict[str, float] | None:
     """The daemon's tick as wired (HOLD, armed, no telemetry, links to sockets held here), µs per tick, with
     `controller.kernel` = `kernel`: one pass of attctl.daemon.tick.Tick (commander, controller, the
     HIL_ACTUATOR_CONTROLS send, the certificate), its sample recorded (Reporter.record) and the pass's queue
-    drained (Tick.drain), as the daemon's loop does for each state."""
+    drained (Tick.drain), as the daemon's loop does for each state. `sets`: more config overrides (e.g. the
+    airframe)."""
     from attctl.config.schema import load_config
     from attctl.config.sections import AttctlConfig
     from attctl.control.vehicle import VehicleState
@@ -138,7 +140,7 @@ def daemon_tick_figure(ticks: int, kernel: str = "python") -> dict[str, float] |
         cfg = load_config(AttctlConfig, None, [
             "telemetry.enabled=false", "links.gcs_local_port=0", "links.offboard_local_port=0",
             f"links.sim={sim}", f"links.gcs={gcs}", f"links.offboard={off}", "mode=HOLD", "params.store=false",
-            f"controller.kernel={kernel}"])
+            f"controller.kernel={kernel}", *sets])
         d = Daemon(cfg)
         try:
             d.open()

@@ -208,6 +208,9 @@ def build(cls: type[T], data: dict[str, Any] | None, prefix: str = "") -> T:
     data = {} if data is None else data
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix or 'config'}: expected a mapping")
+    preset_defaults = getattr(cls, "preset_defaults", None)
+    if callable(preset_defaults):  # a preset's values fill the keys `data` does not set
+        data = {**preset_defaults(data), **data}
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for k in data:

@@ -20,6 +20,8 @@ from attctl.config.schema import (
     field_,
 )
 from attctl.core.compiled.tick_kernel import KERNELS
+from attctl.core.geometry import HUMMINGBIRD, MAX_ROTORS, Geometry, Rotor, hummingbird_geometry, preset
+from attctl.core.geometry import PRESETS as GEOMETRY_PRESETS
 from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
 from attctl.core.registry import LAW_NAMES
@@ -39,13 +41,53 @@ def _check_exponent(v: str) -> None:
 # ---------------------------------------------------------------------------
 
 
+#: The `hummingbird` preset's airframe keys: RotorPy's AscTec Hummingbird (attctl.core.geometry.HUMMINGBIRD, from
+#: rotorpy/vehicles/hummingbird_params.py): its mass, inertia, thrust and yaw-moment coefficients (c = k_eta,
+#: b = k_m/k_eta) and rotor speed range; RotorPy models no rotational drag and no rotor inertia (k4..k6 = Jr = 0).
+#: Its motor time constant (tau_m = 0.005 s) is the SITL's `rotor.time_constant`, not an airframe key.
+HUMMINGBIRD_AIRFRAME = {
+    "inertia": [HUMMINGBIRD.Ixx, HUMMINGBIRD.Iyy, HUMMINGBIRD.Izz], "drag": [0.0, 0.0, 0.0], "rotor_inertia": 0.0,
+    "residual_rotor_speed": 0.0, "mass": HUMMINGBIRD.mass, "arm_length": HUMMINGBIRD.arm_length,
+    "thrust_coeff": HUMMINGBIRD.k_eta, "yaw_ratio": HUMMINGBIRD.k_m / HUMMINGBIRD.k_eta,
+    "rotor_speed_min": HUMMINGBIRD.rotor_speed_min, "rotor_speed_max": HUMMINGBIRD.rotor_speed_max,
+}
+
+#: `airframe.preset` values: the rotor layouts of attctl.core.geometry (scaled by arm_length, thrust_coeff·Ω_max²
+#: and yaw_ratio), a real vehicle's whole airframe, or `custom` (the `rotors` list).
+AIRFRAME_PRESETS = (*GEOMETRY_PRESETS, "hummingbird", "custom")
+
+
+@dataclass(frozen=True)
+class RotorConfig:
+    """One rotor as PX4 describes it (CA_ROTORn_PX/PY/PZ, AX/AY/AZ, CT, KM)."""
+
+    position: tuple[float, float, float] = field_((0.0, 0.0, 0.0), lo=-10.0, hi=10.0,
+                                                  doc="m, body FRD (CA_ROTORn_PX/PY/PZ)")
+    axis: tuple[float, float, float] = field_((0.0, 0.0, -1.0), lo=-1.0, hi=1.0,
+                                              doc="thrust direction, body FRD (CA_ROTORn_AX/AY/AZ); normalised")
+    ct: float | None = field_(None, lo=0.0, hi=1e5, lo_open=True,
+                              doc="thrust at full command (Ω_max), N (CA_ROTORn_CT); null: thrust_coeff·Ω_max²")
+    km: float = field_(0.0, lo=-1.0, hi=1.0, doc="moment ratio, m (CA_ROTORn_KM): > 0 spins counter-clockwise "
+                                                 "seen from above (its reaction yaws the body +z, FRD)")
+
+    def validate(self) -> None:
+        if math.hypot(*self.axis) < 1e-3:
+            raise ValueError("axis must not be zero")
+
+
 @dataclass(frozen=True)
 class AirframeConfig:
     """Airframe. Inertia, k4..k6, Jr, Ω_r: section IV / NOTES.md. Mass, arm, c, b:
     the EPFL OS4 quadrotor (Bouabdallah, "Design and control of quadrotors with
     application to autonomous flying", EPFL thesis 3727, 2007: m ≈ 0.52 kg,
     l ≈ 0.232 m, thrust factor 3.13e-5 N·s², drag factor 7.5e-7 N·m·s², so
-    b = 7.5e-7 / 3.13e-5 m). Ω_max = 400 rad/s is our choice (≈ 2× hover speed, thrust/weight ≈ 3.9)."""
+    b = 7.5e-7 / 3.13e-5 m). Ω_max = 400 rad/s is our choice (≈ 2× hover speed, thrust/weight ≈ 3.9).
+
+    `preset` picks the rotor layout (attctl.core.geometry; docs/airframes.md): `paper_plus` (eq. (4) as
+    printed, rotor 1 aft, 2 left, 3 front, 4 right: the default), `quad_x`, `quad_plus`, `hexa_x` (PX4's rotor
+    orders and spin directions, at radius arm_length, ct = thrust_coeff·Ω_max², km = ±yaw_ratio), `hummingbird`
+    (RotorPy's quadrotor: its geometry and its mass, inertia, coefficients and rotor limits fill every key the
+    configuration does not set) or `custom` (the `rotors` list, PX4's CA_ROTORn_* per rotor)."""
 
     inertia: tuple[float, float, float] = field_((3.83e-3, 3.67e-3, 7.32e-3), lo=1e-6, hi=10.0,
                                                  lo_open=True, doc="Jxx, Jyy, Jzz kg·m²")
@@ -54,19 +96,46 @@ class AirframeConfig:
     rotor_inertia: float = field_(6.0e-5, lo=0.0, hi=1.0, doc="Jr kg·m²")
     residual_rotor_speed: float = field_(10.0, lo=-1e4, hi=1e4, doc="Ω_r rad/s (constant)")
     mass: float = field_(0.52, lo=0.01, hi=100.0, doc="kg")
-    arm_length: float = field_(0.232, lo=0.01, hi=5.0, doc="m, eq. (4) l")
+    arm_length: float = field_(0.232, lo=0.01, hi=5.0, doc="m, eq. (4) l; the presets' rotor radius")
     thrust_coeff: float = field_(3.13e-5, lo=1e-9, hi=1.0, doc="c of eq. (4), N·s²")
-    yaw_ratio: float = field_(7.5e-7 / 3.13e-5, lo=1e-6, hi=1.0, doc="b of eq. (4), m")
+    yaw_ratio: float = field_(7.5e-7 / 3.13e-5, lo=1e-6, hi=1.0, doc="b of eq. (4), m; the presets' |km|")
     rotor_speed_min: float = field_(0.0, lo=0.0, hi=1e5, doc="rad/s")
     rotor_speed_max: float = field_(400.0, lo=1.0, hi=1e5, doc="rad/s")
+    preset: str = field_("paper_plus", choices=AIRFRAME_PRESETS,
+                         doc="rotor layout: paper_plus | quad_x | quad_plus | hexa_x (PX4 rotor order) | "
+                             "hummingbird (RotorPy's vehicle) | custom (rotors)")
+    rotors: tuple[RotorConfig, ...] = field_((), doc="preset custom: 1..8 rotors in output order (PX4 CA_ROTORn_*)")
 
     def validate(self) -> None:
         if self.rotor_speed_min >= self.rotor_speed_max:
             raise ValueError("rotor_speed_min must be below rotor_speed_max")
+        if (self.preset == "custom") != bool(self.rotors):
+            raise ValueError("rotors: a rotor list goes with preset: custom (and preset custom needs one)")
+        if len(self.rotors) > MAX_ROTORS:
+            raise ValueError(f"rotors: at most {MAX_ROTORS} rotors, got {len(self.rotors)}")
+
+    @staticmethod
+    def preset_defaults(data: dict) -> dict:
+        """Values a whole-vehicle preset gives the keys `data` does not set (schema.build calls it)."""
+        if data.get("preset") == "hummingbird":
+            return dict(HUMMINGBIRD_AIRFRAME)
+        return {}
+
+    def geometry(self) -> Geometry:
+        """The rotor geometry (attctl.core.geometry) of this airframe."""
+        ct_full = self.thrust_coeff * self.rotor_speed_max ** 2
+        if self.preset == "hummingbird":
+            return hummingbird_geometry()
+        if self.preset == "custom":
+            return Geometry(tuple(Rotor(r.position, ct_full if r.ct is None else r.ct, r.km, r.axis)
+                                  for r in self.rotors))
+        return preset(self.preset, self.arm_length, ct_full, self.yaw_ratio)
 
     def model(self) -> Airframe:
-        """The pure-core Airframe."""
-        return Airframe(**dataclasses.asdict(self))
+        """The pure-core Airframe, its rotor geometry included."""
+        return Airframe(self.inertia, self.drag, self.rotor_inertia, self.residual_rotor_speed, self.mass,
+                        self.arm_length, self.thrust_coeff, self.yaw_ratio, self.rotor_speed_min,
+                        self.rotor_speed_max, geometry=self.geometry())
 
 
 @dataclass(frozen=True)
@@ -97,6 +166,10 @@ class ControllerConfig:
                                      doc="lockstep: busy-poll the sim link this long for the vehicle's answer before "
                                          "blocking (its wake-up costs ~80 us); only while answers come that fast")
     cpu_affinity: list[int] = field_([], doc="CPUs to pin the loop to; empty = any")
+    airmode: int = field_(0, lo=0, hi=2, doc="MC_AIRMODE as PX4: thrust during desaturation: 0 = only ever "
+                                            "reduced (PX4's default), 1 = raised for roll/pitch, 2 = for yaw too")
+    failed_rotors: list[int] = field_([], lo=1, hi=MAX_ROTORS, doc="rotors (1-based, output order) the allocation "
+                                                                   "leaves out (ATC_ROT_FAIL): a known failure")
     kernel: str = field_("python", choices=KERNELS,
                          doc="the tick's arithmetic: python (the reference) | numba (compiled, the same bits, ~4x "
                              "less time per tick; pip install 'attctl[fast]'; the paper laws with paper kinematics, "
@@ -278,3 +351,12 @@ class AttctlConfig:
     telemetry: TelemetryConfig = field_(TelemetryConfig())
     record: RecordConfig = field_(RecordConfig())
     params: ParamsConfig = field_(ParamsConfig())
+
+    def validate(self) -> None:
+        n = self.airframe.geometry().n
+        failed = set(self.controller.failed_rotors)
+        if any(i > n for i in failed):
+            raise ValueError(f"controller.failed_rotors: {sorted(failed)} names a rotor beyond {n}, the airframe's "
+                             "last")
+        if len(failed) >= n:
+            raise ValueError("controller.failed_rotors: leaves no rotor")

@@ -1,4 +1,9 @@
-"""One control tick's mathematics: reference → law → eq. (4) allocation → normalised rotor commands.
+"""One control tick's mathematics: reference → law → control allocation → normalised rotor commands.
+
+The allocation is the airframe's (attctl.core.rotor_allocation.ScalarRotorAllocator: PX4's effectiveness of
+the rotor list and its sequential desaturation with MC_AIRMODE, failed rotors left out by ATC_ROT_FAIL), for
+every airframe, the paper's eq. (4) '+' (preset paper_plus) included; the offline reproduction `attctl paper`
+keeps eq. (4)'s own desaturation (attctl.core.allocation).
 
 `AttitudeController` is pure (no sockets, no clock, no logging), the attctl counterpart of
 PX4's `AttitudeControl` library: `configure(settings)` pushes changed parameters in once
@@ -7,7 +12,7 @@ measured attitude (arming, mode changes, failsafe recovery — no reference jump
 `update(t, dt, state, mode, setpoint, ...)` computes one tick on the scalar forms of
 attctl.core (or the compiled twin), the Lyapunov certificate included. Vectors are tuples
 of three floats (roll, pitch, yaw): angles rad, rates rad/s, torques [u2, u3, u4] N·m; rotor
-speeds (Ω1..Ω4) rad/s; controls Ω_i/Ω_max ∈ [0, 1].
+speeds (Ω1..Ωn, the airframe's output order) rad/s; controls Ω_i/Ω_max ∈ [0, 1].
 
 References by mode: TRAJECTORY — the paper's section IV references with t = 0 at mode
 entry; HOLD — level attitude at the yaw held at entry, through the setpoint filter;
@@ -19,18 +24,20 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from attctl.control.setpoint import Setpoint
-from attctl.core.allocation import ScalarMixer
 from attctl.core.angles import wrap_angle_scalar
-from attctl.core.compiled.tick_kernel import kernel_params, law_id
+from attctl.core.compiled.tick_kernel import compiled_allocator, kernel_params, law_id
 from attctl.core.laws import AttitudeState, Law, LawParams, Reference
 from attctl.core.lyapunov import LyapunovMonitor, LyapunovSample, bound_M, bound_M_smooth
 from attctl.core.model import Airframe
 from attctl.core.reference import ScalarFilter, paper_reference_scalar, substeps
 from attctl.core.registry import make_law
+from attctl.core.rotor_allocation import ScalarRotorAllocator
 from attctl.params.table import LiveSettings
 
 Vec3 = tuple[float, float, float]
@@ -40,7 +47,8 @@ _LEVEL = Reference(_ZERO3, _ZERO3, _ZERO3)
 
 class TickOutput(NamedTuple):
     """One tick's result: the reference flown, z1 (rad), z2 (rad/s), the law's torque demand and what the
-    rotors realise (N·m), collective thrust (N), rotor speeds (rad/s), the four normalised commands,
+    rotors realise (N·m), collective thrust (N), rotor speeds (rad/s) and normalised commands, one per rotor
+    in the airframe's output order,
     and whether the allocation gave anything up."""
 
     ref: Reference = _LEVEL
@@ -49,8 +57,8 @@ class TickOutput(NamedTuple):
     torque_cmd: Vec3 = _ZERO3
     torque: Vec3 = _ZERO3
     thrust: float = 0.0
-    rotor_speed: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    controls: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    rotor_speed: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    controls: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     saturated: bool = False
     lyapunov: LyapunovSample | None = None  # the live certificate, for the laws it applies to
 
@@ -79,7 +87,12 @@ class AttitudeController:
         self.airframe = airframe
         self.kinematics = kinematics
         self.signed_drag = signed_drag
-        self.mixer = ScalarMixer.from_airframe(airframe)
+        self.geometry = airframe.rotors
+        self.n_rotors = self.geometry.n
+        self._zero = (0.0,) * self.n_rotors
+        self.allocator = self._make_allocator(settings)
+        self._alloc_jit: Callable[..., Any] | None = None
+        self._allocate = self.allocator.allocate
         self.thrust_max = airframe.max_thrust
         self.hover_thrust = airframe.hover_thrust
         self.w_max = airframe.rotor_speed_max
@@ -99,9 +112,25 @@ class AttitudeController:
 
     def use_kernel(self, kernel: Callable[..., Any] | None) -> None:
         """Tick with the compiled `controller_step` (attctl.core.compiled.tick_kernel.load_kernel: the same bits as the
-        Python tick) where it covers the law (the paper's laws, paper kinematics); None: the Python tick."""
+        Python tick) where it covers the law (the paper's laws, paper kinematics), and with the compiled allocation
+        (every airframe and law); None: the Python tick."""
         self._kernel = kernel
+        self._alloc_jit = None if kernel is None else compiled_allocator()
+        self._bind_allocator()
         self._bind_kernel()
+
+    def _bind_allocator(self) -> None:
+        """The allocation's compiled form on this allocator's parameters, when a kernel is in use."""
+        if self._alloc_jit is None:
+            self._allocate = self.allocator.allocate
+            return
+        fn, P, out = self._alloc_jit, self.allocator.params(), np.zeros(self.n_rotors)
+
+        def allocate(thrust: float, torque: Sequence[float]) -> tuple[tuple[float, ...], float, Vec3, bool]:
+            u1, tx, ty, tz, sat = fn(P, thrust, torque[0], torque[1], torque[2], out)
+            return tuple(out.tolist()), u1, (tx, ty, tz), sat
+
+        self._allocate = allocate
 
     @property
     def compiled(self) -> bool:
@@ -114,8 +143,13 @@ class AttitudeController:
             self._step = None
             return
         self._klaw = lid
-        self._kparams = kernel_params(self.law, self.filter.params, self.mixer, self.w_max)  # type: ignore[arg-type]
+        self._kparams = kernel_params(self.law, self.filter.params)  # type: ignore[arg-type]
         self._step = self._kernel
+
+    def _make_allocator(self, s: LiveSettings) -> ScalarRotorAllocator:
+        af = self.airframe
+        return ScalarRotorAllocator(self.geometry, af.rotor_speed_min, af.rotor_speed_max, airmode=s.airmode,
+                                    failed=s.failed_rotors)
 
     def _make_law(self, s: LiveSettings) -> Law:
         return make_law(s.law, s.law_params(), self.airframe, scalar=True, kinematics=self.kinematics,
@@ -130,6 +164,9 @@ class AttitudeController:
         if settings.version == self._version:
             return
         old, self.settings, self._version = self.settings, settings, settings.version
+        if (settings.airmode, settings.failed_mask) != (old.airmode, old.failed_mask):
+            self.allocator = self._make_allocator(settings)  # stateless: safe in flight
+            self._bind_allocator()
         lp = settings.law_params()
         if settings.law != old.law:
             self.law = self._make_law(settings)
@@ -178,29 +215,34 @@ class AttitudeController:
 
     def update(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
                setpoint: Setpoint | None, armed: bool) -> TickOutput:
-        """One tick with a valid vehicle state: reference, law (eqs. 9–16), allocation (eq. 4) and, for the
-        laws the analysis covers, the live Lyapunov certificate (eqs. 17–19, Lemma 2).
+        """One tick with a valid vehicle state: reference, law (eqs. 9–16), control allocation (the airframe's
+        rotors, PX4's sequential desaturation: attctl.core.rotor_allocation) and, for the laws the analysis
+        covers, the live Lyapunov certificate (eqs. 17–19, Lemma 2).
 
         Disarmed: the law still runs (telemetry shows what it would do) but the rotors get 0 and the
         filter follows the measured attitude, so arming starts without a jump."""
         if self._step is not None:
-            return self._certify(t, self._update_compiled(t, dt, state, mode, mode_entry_t, setpoint, armed))
-        ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
-        u, z1, z2 = self.law.step(t, state, ref)
-        if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
-            self.counters["nonfinite_torque"] += 1
-            u = _ZERO3
-        if not armed:
-            self.reset(state.angles, state.rates)
-            return self._certify(t, TickOutput(ref, z1, z2, u))
-        w, u1, tau, sat = self.mixer.allocate(self._thrust(mode, setpoint), u)
-        wm = self.w_max
-        c0, c1, c2, c3 = w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm
-        if not (0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0):  # NaN fails too
-            self.counters["nonfinite_output"] += 1  # never emitted
-            c0 = c1 = c2 = c3 = 0.0
-        c = (c0, c1, c2, c3)
+            ref, z1, z2, u = self._law_compiled(dt, state, mode, mode_entry_t, setpoint, t)
+        else:
+            ref = self.reference(t, dt, mode, mode_entry_t, setpoint)
+            u, z1, z2 = self.law.step(t, state, ref)
+            if not (math.isfinite(u[0]) and math.isfinite(u[1]) and math.isfinite(u[2])):
+                self.counters["nonfinite_torque"] += 1
+                u = _ZERO3
         m = self.monitor
+        if not armed:
+            self.reset(state.angles, state.rates)  # the monitor too: it certifies from here
+            zero = self._zero
+            ly = None if m is None else m.update(t, z1, z2)
+            return TickOutput(ref, z1, z2, u, _ZERO3, 0.0, zero, zero, False, ly)
+        w, u1, tau, sat = self._allocate(self._thrust(mode, setpoint), u)
+        wm = self.w_max
+        c = tuple([x / wm for x in w])
+        for x in c:
+            if not (0.0 <= x <= 1.0):  # NaN fails too
+                self.counters["nonfinite_output"] += 1  # never emitted
+                c = self._zero
+                break
         return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat, None if m is None else m.update(t, z1, z2))
 
     def _thrust(self, mode: str, setpoint: Setpoint | None) -> float:
@@ -209,9 +251,10 @@ class AttitudeController:
             return setpoint.thrust * self.thrust_max
         return self.hover_thrust
 
-    def _update_compiled(self, t: float, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
-                         setpoint: Setpoint | None, armed: bool) -> TickOutput:
-        """`update` in one call of the compiled kernel (attctl.core.compiled._tick_numba.controller_step)."""
+    def _law_compiled(self, dt: float, state: AttitudeState, mode: str, mode_entry_t: float,
+                      setpoint: Setpoint | None, t: float) -> tuple[Reference, Vec3, Vec3, Vec3]:
+        """Reference and law in one call of the compiled kernel (attctl.core.compiled._tick_numba.controller_step):
+        (reference, z1 rad, z2 rad/s, torque demand N·m), the filter's state advanced."""
         f = self.filter
         if mode == "TRAJECTORY":  # the kernel evaluates the paper's reference at x0
             filt, n, h = False, 1, 0.0
@@ -225,33 +268,24 @@ class AttitudeController:
             (g0, g1, g2), ff = self._filter_target(dt, mode, setpoint)
             g3, g4, g5 = (0.0, 0.0, 0.0) if ff is None else ff
         (a0, a1, a2), (p, q, r) = state
-        ref_t, z1, z2, u, tau, u1, w, c, sat, flags = self._step(  # type: ignore[misc]
+        ref_t, z1, z2, u, flags = self._step(  # type: ignore[misc]
             self._kparams, self._klaw, filt, n, h, x0, x1, x2, x3, x4, x5, x6, x7, x8, g0, g1, g2, g3, g4, g5,
-            a0, a1, a2, p, q, r, self._thrust(mode, setpoint), armed)
+            a0, a1, a2, p, q, r)
         if filt:
             f.angle, f.rate, f.accel = ref_t
-        if flags:
-            if flags & 1:
-                self.counters["nonfinite_torque"] += 1
-            if flags & 2:
-                self.counters["nonfinite_output"] += 1  # never emitted
-        ref = Reference(*ref_t)
-        if not armed:
-            self.reset(state.angles, state.rates)
-            return TickOutput(ref, z1, z2, u)
-        return TickOutput(ref, z1, z2, u, tau, u1, w, c, sat)
-
-    def _certify(self, t: float, out: TickOutput) -> TickOutput:
-        """`out` with the live Lyapunov certificate of its z1, z2 (eqs. 17–19, Lemma 2) at control time t (s),
-        for the laws the analysis covers; `out` itself otherwise."""
-        if self.monitor is None:
-            return out
-        return TickOutput(*out[:-1], self.monitor.update(t, out.z1, out.z2))  # (faster than _replace)
+        if flags & 1:
+            self.counters["nonfinite_torque"] += 1
+        return Reference(*ref_t), z1, z2, u
 
     def idle(self, last: TickOutput, armed: bool) -> TickOutput:
         """Outputs without a usable vehicle state (failsafe, no state yet): rotors at the configured idle
         speed when armed, else 0; the last reference and errors are kept for the record."""
         idle = self.idle_rotor_speed if armed else 0.0
         c = min(1.0, idle / self.w_max)
-        return last._replace(torque=_ZERO3, thrust=0.0, rotor_speed=(idle,) * 4, controls=(c,) * 4,
+        n = self.n_rotors
+        return last._replace(torque=_ZERO3, thrust=0.0, rotor_speed=(idle,) * n, controls=(c,) * n,
                              saturated=False, lyapunov=None)
+
+    def zero_output(self) -> TickOutput:
+        """The output before any tick: everything 0, one rotor speed and command per rotor."""
+        return TickOutput(rotor_speed=self._zero, controls=self._zero)

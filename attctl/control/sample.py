@@ -1,7 +1,8 @@
 """The per-tick sample, defined once: `TickSample` (what one tick produced) and `FIELDS` (its field table).
 
 Every output of a tick is generated from `FIELDS` — name, unit, meaning, source, and the state-record
-columns: the CSV header and rows of the state record (`csv_header`, `csv_row`), the Zenoh `state` document
+columns: the CSV header and rows of the state record (`RecordLayout`: its rotor columns w1..wn follow the
+airframe's rotor count), the Zenoh `state` document
 (`state_doc`) and its JSON schema (`state_schema`, used by attctl.telemetry.schemas), and the columns the
 demo reads back. Pure: no I/O.
 
@@ -18,6 +19,7 @@ from typing import Any, NamedTuple
 
 from attctl.control.commander import Status
 from attctl.control.controller import TickOutput
+from attctl.core.geometry import MAX_ROTORS
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
@@ -54,6 +56,11 @@ class Field:
     columns: tuple[str, ...] = ()
 
 
+#: Vector fields whose size is the airframe's rotor count have size ROTORS; their one column entry is a
+#: prefix numbered 1..n (w1..wn) by `RecordLayout`.
+ROTORS = -1
+
+
 def _vec(name: str, unit: str, meaning: str, source: str, get: Callable[[TickSample], Any], size: int,
          columns: tuple[str, ...]) -> Field:
     return Field(name, unit, meaning, source, get, "vector", size, columns)
@@ -88,38 +95,48 @@ FIELDS: tuple[Field, ...] = (
          "allocation (eq. 4 forward)", lambda s: s.out.torque, 3, _axes("torque_applied_")),
     Field("thrust", "N", "collective thrust u1 realised", "allocation", lambda s: s.out.thrust, "number",
           columns=("thrust",)),
-    _vec("rotor_speed", "rad/s", "rotor speed commands [Ω1..Ω4]", "allocation", lambda s: s.out.rotor_speed, 4,
-         ("w1", "w2", "w3", "w4")),
+    Field("rotor_speed", "rad/s", "rotor speed commands [Ω1..Ωn], the airframe's output order", "allocation",
+          lambda s: s.out.rotor_speed, "vector", ROTORS, ("w",)),
     Field("saturated", "", "the allocation gave up part of the demand this tick", "allocation",
           lambda s: s.out.saturated, "boolean", columns=("saturated",)),
 )
 FIELD = {f.name: f for f in FIELDS}
 
-#: State-record fields in column order, and the columns.
+#: State-record fields in column order.
 RECORD_FIELDS = tuple(f for f in FIELDS if f.columns)
-COLUMNS: tuple[str, ...] = tuple(c for f in RECORD_FIELDS for c in f.columns)
 
 _FORMATS = {"number": "%.9g", "integer": "%d", "boolean": "%d", "string": "%s"}
-_ROW = ",".join(",".join(["%.9g"] * f.size) if f.kind == "vector" else _FORMATS[f.kind]
-                for f in RECORD_FIELDS) + "\n"
-_VECTOR = tuple(f.kind == "vector" for f in RECORD_FIELDS)
-_GETTERS = tuple(f.get for f in RECORD_FIELDS)
 
 
-def csv_header() -> str:
-    """The state record's header line (no newline)."""
-    return ",".join(COLUMNS)
+def record_columns(f: Field, n_rotors: int) -> tuple[str, ...]:
+    """The state-record columns of field `f` on an airframe of `n_rotors` rotors."""
+    return tuple(f"{f.columns[0]}{i}" for i in range(1, n_rotors + 1)) if f.size == ROTORS else f.columns
 
 
-def csv_row(s: TickSample) -> str:
-    """One state-record row of `s` (with its newline)."""
-    values: list[Any] = []
-    for get, vec in zip(_GETTERS, _VECTOR, strict=True):
-        if vec:
-            values.extend(get(s))
-        else:
-            values.append(get(s))
-    return _ROW % tuple(values)
+class RecordLayout:
+    """The state record's columns for an airframe of `n_rotors` rotors (w1..wn): `header()`, `row(sample)`."""
+
+    def __init__(self, n_rotors: int = 4) -> None:
+        self.n_rotors = n_rotors
+        self.columns: tuple[str, ...] = tuple(c for f in RECORD_FIELDS for c in record_columns(f, n_rotors))
+        self._row = ",".join(",".join(["%.9g"] * len(record_columns(f, n_rotors))) if f.kind == "vector"
+                             else _FORMATS[f.kind] for f in RECORD_FIELDS) + "\n"
+        self._vector = tuple(f.kind == "vector" for f in RECORD_FIELDS)
+        self._getters = tuple(f.get for f in RECORD_FIELDS)
+
+    def header(self) -> str:
+        """The header line (no newline)."""
+        return ",".join(self.columns)
+
+    def row(self, s: TickSample) -> str:
+        """One row of `s` (with its newline)."""
+        values: list[Any] = []
+        for get, vec in zip(self._getters, self._vector, strict=True):
+            if vec:
+                values.extend(get(s))
+            else:
+                values.append(get(s))
+        return self._row % tuple(values)
 
 
 def state_doc(s: TickSample) -> dict[str, Any]:
@@ -145,7 +162,8 @@ def state_schema() -> dict[str, dict]:
     for f in FIELDS:
         desc = f"{f.meaning} [{f.unit}]" if f.unit else f.meaning
         if f.kind == "vector":
-            props[f.name] = {"type": "array", "items": {"type": "number"}, "minItems": f.size, "maxItems": f.size,
+            lo, hi = (1, MAX_ROTORS) if f.size == ROTORS else (f.size, f.size)
+            props[f.name] = {"type": "array", "items": {"type": "number"}, "minItems": lo, "maxItems": hi,
                              "description": f"{desc}; null where non-finite"}
         else:
             props[f.name] = {"type": f.kind, "description": desc}
@@ -154,6 +172,7 @@ def state_schema() -> dict[str, dict]:
     return props
 
 
-def idle_sample(t: float, law: str, status: Status) -> TickSample:
-    """A sample before any tick (the reporter's first `last`)."""
-    return TickSample(t, 0, law, status, _ZERO3, _ZERO3, TickOutput(), None)
+def idle_sample(t: float, law: str, status: Status, n_rotors: int = 4) -> TickSample:
+    """A sample before any tick (the reporter's first `last`) of an airframe of `n_rotors` rotors."""
+    zero = (0.0,) * n_rotors
+    return TickSample(t, 0, law, status, _ZERO3, _ZERO3, TickOutput(rotor_speed=zero, controls=zero), None)

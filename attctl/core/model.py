@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from attctl.core.geometry import Geometry, preset
+
 GRAVITY = 9.80665  # m/s²
 
 
@@ -33,6 +35,8 @@ class Airframe:
         thrust_coeff: c of eq. (4), thrust per squared rotor speed, N·s².
         yaw_ratio: b of eq. (4), yaw reaction torque per unit thrust, in m.
         rotor_speed_min / rotor_speed_max: bounds of Ω_i in rad/s.
+        geometry: the rotors (attctl.core.geometry); None: the paper's eq. (4) '+' layout built from
+            arm_length, thrust_coeff·Ω_max² and yaw_ratio (`rotors`).
     """
 
     inertia: tuple[float, float, float] = (3.83e-3, 3.67e-3, 7.32e-3)
@@ -45,6 +49,20 @@ class Airframe:
     yaw_ratio: float = 7.5e-7 / 3.13e-5
     rotor_speed_min: float = 0.0
     rotor_speed_max: float = 400.0
+    geometry: Geometry | None = None
+
+    @property
+    def rotors(self) -> Geometry:
+        """The rotor geometry: `geometry`, or eq. (4)'s '+' layout (preset paper_plus) when None."""
+        return self.geometry if self.geometry is not None else self._paper_plus()
+
+    @property
+    def is_paper_plus(self) -> bool:
+        """Whether the rotors are eq. (4)'s layout of this airframe's l, c, b (Mixer / ScalarMixer apply)."""
+        return self.geometry is None or self.geometry == self._paper_plus()
+
+    def _paper_plus(self) -> Geometry:
+        return preset("paper_plus", self.arm_length, self.thrust_coeff * self.rotor_speed_max ** 2, self.yaw_ratio)
 
     @property
     def inertia_array(self) -> np.ndarray:
@@ -63,8 +81,10 @@ class Airframe:
 
     @property
     def max_thrust(self) -> float:
-        """Collective thrust with every rotor at Ω_max, N (eq. 4, first row)."""
-        return 4.0 * self.thrust_coeff * self.rotor_speed_max**2
+        """Collective thrust with every rotor at Ω_max, N (eq. 4, first row; Σ ct_i of the rotors)."""
+        if self.geometry is None:
+            return 4.0 * self.thrust_coeff * self.rotor_speed_max**2
+        return float(sum(r.ct for r in self.geometry.rotors))
 
 
 def lumped_dynamics(

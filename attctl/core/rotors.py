@@ -10,6 +10,7 @@ target held: Ω(t+dt) = Ω_cmd + (Ω − Ω_cmd) e^{−dt/τ}; its mean over the
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -27,11 +28,11 @@ def rotor_target_speed(command: np.ndarray, speed_min: float, speed_max: float,
     return np.where(np.asarray(armed, dtype=bool)[..., None], w, 0.0)
 
 
-def rotor_target_speed_scalar(command: tuple[float, float, float, float], speed_min: float, speed_max: float,
+def rotor_target_speed_scalar(command: Sequence[float], speed_min: float, speed_max: float,
                               armed: bool = True) -> list[float]:
-    """`rotor_target_speed` for one vehicle on floats."""
+    """`rotor_target_speed` for one vehicle on floats (one command per rotor)."""
     if not armed:
-        return [0.0, 0.0, 0.0, 0.0]
+        return [0.0] * len(command)
     out = []
     for c in command:
         c = 0.0 if c != c else (0.0 if c < 0.0 else (1.0 if c > 1.0 else c))
@@ -81,7 +82,7 @@ class RotorLag:
 
 
 class ScalarRotorLag:
-    """`RotorLag` for one vehicle on floats (one τ for the four rotors)."""
+    """`RotorLag` for one vehicle on floats (one τ for every rotor)."""
 
     def __init__(self, time_constant: float, dt: float) -> None:
         self.ideal = not time_constant > 0.0
@@ -93,7 +94,10 @@ class ScalarRotorLag:
         if self.ideal:
             return list(target), list(target)
         e, fr = self.e, self.frac
-        s0, s1, s2, s3 = speed
-        g0, g1, g2, g3 = target
-        return ([g0 + (s0 - g0) * e, g1 + (s1 - g1) * e, g2 + (s2 - g2) * e, g3 + (s3 - g3) * e],
-                [g0 + (s0 - g0) * fr, g1 + (s1 - g1) * fr, g2 + (s2 - g2) * fr, g3 + (s3 - g3) * fr])
+        if len(speed) == 4:  # the quadrotors, unrolled (the SITL's step)
+            s0, s1, s2, s3 = speed
+            g0, g1, g2, g3 = target
+            return ([g0 + (s0 - g0) * e, g1 + (s1 - g1) * e, g2 + (s2 - g2) * e, g3 + (s3 - g3) * e],
+                    [g0 + (s0 - g0) * fr, g1 + (s1 - g1) * fr, g2 + (s2 - g2) * fr, g3 + (s3 - g3) * fr])
+        return ([g + (s - g) * e for s, g in zip(speed, target, strict=True)],
+                [g + (s - g) * fr for s, g in zip(speed, target, strict=True)])

@@ -61,7 +61,9 @@ class Reporter:
         thrust."""
         self.cfg = cfg
         self.status = status
-        self.last: TickSample = idle_sample(0.0, params.live.law, status)
+        n_rotors = cfg.airframe.geometry().n
+        self.last: TickSample = idle_sample(0.0, params.live.law, status, n_rotors)
+        self.mav_type = mio.vehicle_type(n_rotors)  # HEARTBEAT.type: QUADROTOR, HEXAROTOR, ...
         self.lockstep = cfg.controller.lockstep
         self.params = params
         self.gcs = gcs
@@ -111,7 +113,7 @@ class Reporter:
     def heartbeat_args(self) -> tuple[int, int, int, int, int]:
         st = self.status
         base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if st.armed else 0)
-        return (MAV.MAV_TYPE_QUADROTOR, self.autopilot, base, custom_mode_of(st.mode), st.system_state)
+        return (self.mav_type, self.autopilot, base, custom_mode_of(st.mode), st.system_state)
 
     def config_doc(self) -> dict:
         """The config queryable's reply: the active configuration (file paths and secrets redacted:

@@ -138,7 +138,7 @@ class Daemon:
                                  scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
                                   self.tick.counters, controller.counters), start)
-        self.recorder = StateRecorder(cfg.record.state_file) if cfg.record.state_file else None
+        self.recorder = StateRecorder(cfg.record.state_file, controller.n_rotors) if cfg.record.state_file else None
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
         self.notifier = Notifier()
@@ -186,6 +186,10 @@ class Daemon:
         if kernel is not None:
             log("tick: compiled (numba)" if controller.compiled else
                 f"tick: python (controller.kernel: {choice} covers the paper laws with paper kinematics)")
+        failed = ", ".join(str(i + 1) for i in controller.allocator.failed) or "none"
+        log(f"airframe {self.cfg.airframe.preset}: {controller.n_rotors} rotors; allocation: PX4 sequential "
+            f"desaturation, MC_AIRMODE {controller.allocator.airmode}, failed rotors {failed}, "
+            f"{'compiled (numba)' if kernel is not None else 'python'}")
 
     def load_params(self) -> None:
         """Apply the stored parameters (ParamStoreError, exit 2, when the file is unusable). The default

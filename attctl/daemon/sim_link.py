@@ -4,7 +4,8 @@
 it takes state only from the vehicle (the configured remote for `udpout:`, or for a
 listening link the first sender, replaced only once it has been silent for the state
 timeout), decodes and validates it into `VehicleState`, and sends the one
-`HIL_ACTUATOR_CONTROLS` form there is: controls[0..3] = Ω_i/Ω_max ∈ [0, 1], `mode` with
+`HIL_ACTUATOR_CONTROLS` form there is: controls[0..n-1] = Ω_i/Ω_max ∈ [0, 1] of the airframe's n rotors in
+its output order, `mode` with
 MAV_MODE_FLAG_SAFETY_ARMED when armed, `flags` HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP in
 lockstep, time_usec echoing the µs stamp of the state it answers. A state that decodes but
 is refused (non-finite, out of range, not a unit quaternion) comes out as a `RejectedState`
@@ -27,7 +28,7 @@ from attctl.mavlink.signing import SigningState
 from attctl.mavlink.udp import UdpLink, same_addr
 
 MAV = mio.MAV
-_ZERO12 = (0.0,) * 12
+_ZERO16 = (0.0,) * 16
 _ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
 _ANGLE_LIMIT = math.pi + 1e-3  # rad: a reported angle beyond ±π (+ rounding) is not an attitude
 
@@ -224,14 +225,15 @@ class SimLink:
         if self.tap is not None:
             self.tap(pkt)
 
-    def send_controls(self, now: float, t_us: int, controls: tuple[float, float, float, float],
-                      armed: bool) -> None:
-        """HIL_ACTUATOR_CONTROLS answering the state stamped t_us (µs): controls Ω_i/Ω_max for rotors 1–4."""
+    def send_controls(self, now: float, t_us: int, controls: tuple[float, ...], armed: bool) -> None:
+        """HIL_ACTUATOR_CONTROLS answering the state stamped t_us (µs): controls[i] = Ω/Ω_max of rotor i+1 in the
+        airframe's output order (at most 16; the rest 0)."""
         mode = _ARMED if armed else 0
+        pad = _ZERO16[len(controls):]
         if self.signed:
-            self._send(now, self.codec.encode("hil_actuator_controls", t_us, [*controls, *_ZERO12], mode, self._flags))
+            self._send(now, self.codec.encode("hil_actuator_controls", t_us, [*controls, *pad], mode, self._flags))
         else:
-            self._send(now, self._pack_controls(t_us, self._flags, *controls, *_ZERO12, mode))
+            self._send(now, self._pack_controls(t_us, self._flags, *controls, *pad, mode))
 
     def send_heartbeat(self, now: float, args: tuple) -> None:
         """Our HEARTBEAT to the vehicle (the SITL learns its client from it): (type, autopilot, base_mode,

@@ -45,8 +45,7 @@ class SettingsSource(Protocol):
 class ControlsSink(Protocol):
     """Where the pass's one actuator command goes (attctl.daemon.sim_link.SimLink)."""
 
-    def send_controls(self, now: float, t_us: int, controls: tuple[float, float, float, float],
-                      armed: bool) -> None: ...
+    def send_controls(self, now: float, t_us: int, controls: tuple[float, ...], armed: bool) -> None: ...
 
 
 class Tick:
@@ -69,7 +68,7 @@ class Tick:
         self.counters: Counter[str] = Counter()
         self.state: VehicleState | None = None
         self.setpoint: Setpoint | None = None
-        self.out = TickOutput()
+        self.out: TickOutput = controller.zero_output()
         self.t_last: float | None = None
         self.last_t_us: int | None = None  # stamp of the newest state answered, refused ones included
         self.mismatch_run = 0
@@ -284,4 +283,4 @@ class Tick:
             stamps.append(self.last_t_us + self.period_us)
         for _ in range(repeats):
             for tus in stamps:
-                self.sink.send_controls(now, tus, (0.0, 0.0, 0.0, 0.0), False)
+                self.sink.send_controls(now, tus, (0.0,) * self.controller.n_rotors, False)

@@ -14,7 +14,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from attctl.config.schema import ConfigError, load_config
-from attctl.config.sections import AttctlConfig
+from attctl.config.sections import AIRFRAME_PRESETS, AttctlConfig
 from attctl.core.registry import LAW_NAMES
 from attctl.demo.orchestration import DemoError, Interrupted, SignalGate, fly
 from attctl.demo.report import metrics_document, plot_flights, summary_table
@@ -39,6 +39,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", metavar="URL",
                    help="point vehicle 1's GCS link here, e.g. udpout:127.0.0.1:14550 to watch the demo in "
                         "QGroundControl (default: a free port nobody listens on)")
+    p.add_argument("--airframe", choices=tuple(a for a in AIRFRAME_PRESETS if a != "custom"),
+                   help="airframe preset for the daemons and the SITL alike (airframe.preset; default paper_plus, "
+                        "or the config's)")
+    p.add_argument("--rotor-failure", type=int, metavar="N",
+                   help="rotor N (1-based, the airframe's output order) fails from the start: the SITL stops it "
+                        "(faults.rotor) and the daemons' allocation leaves it out (controller.failed_rotors)")
     p.add_argument("-c", "--config", help="controller config YAML for the daemons (gains, airframe)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a daemon config key, e.g. --set controller.k1=3")
@@ -62,6 +68,13 @@ def _check_args(args: argparse.Namespace) -> AttctlConfig:
             raise ConfigError(f"--gcs: {exc}") from exc
         if ep.host not in ("127.0.0.1", "localhost", "::1"):
             raise ConfigError(f"--gcs: {args.gcs!r}: the demo talks to loopback only (127.0.0.1)")
+    if args.airframe:  # one airframe for both sides: before the user's own --set / --sitl-set
+        args.set = [f"airframe.preset={args.airframe}", *args.set]
+        args.sitl_set = [f"airframe.preset={args.airframe}", *args.sitl_set]
+    if args.rotor_failure is not None:
+        n = args.rotor_failure
+        args.set = [*args.set, f"controller.failed_rotors=[{n}]"]
+        args.sitl_set = [*args.sitl_set, f"faults.rotor.index={n}", "faults.rotor.efficiency=0"]
     # The daemon's config as the demo will run it: errors here name the key, before anything starts.
     cfg = load_config(AttctlConfig, args.config, ["mode=TRAJECTORY", *args.set])
     if args.sitl_set:
@@ -138,6 +151,8 @@ def _run(args: argparse.Namespace, cfg: AttctlConfig, out: Path, plots: bool) ->
     wall_total = time.monotonic() - t_start
 
     doc = metrics_document(flights, 1.0 / args.rate_hz, args.duration, args.realtime)
+    doc["airframe"] = {"preset": cfg.airframe.preset, "rotors": cfg.airframe.geometry().n,
+                       "failed_rotors": sorted(set(cfg.controller.failed_rotors))}
     doc["wall_s"] = wall_total
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     files = [out / "metrics.json"]

@@ -14,9 +14,10 @@ from attctl.control.sample import FIELD
 from attctl.core.metrics import CHANNELS
 
 #: Columns read back from the daemon's state record: those of these fields of the per-tick sample's table
-#: (attctl.control.sample.FIELDS).
-COLUMNS = tuple(c for name in ("t", "armed", "attitude", "ref", "z1", "torque_cmd", "torque_applied", "rotor_speed",
+#: (attctl.control.sample.FIELDS), and the rotor speeds w1..wn, as many as the record has.
+COLUMNS = tuple(c for name in ("t", "armed", "attitude", "ref", "z1", "torque_cmd", "torque_applied",
                                "saturated") for c in FIELD[name].columns)
+ROTOR_PREFIX = FIELD["rotor_speed"].columns[0]
 
 
 @dataclass
@@ -107,15 +108,20 @@ def _last_row(body: bytes) -> list[str]:
 
 
 def load_record(path: Path) -> dict[str, np.ndarray]:
-    """The state record as arrays by column name (COLUMNS), every row; ValueError if columns are missing."""
+    """The state record as arrays by column name (COLUMNS and the rotor speeds w1..wn), every row; ValueError
+    if columns are missing."""
     with open(path) as f:
         header = f.readline().strip().split(",")
-    missing = [c for c in COLUMNS if c not in header]
+    missing = [c for c in (*COLUMNS, f"{ROTOR_PREFIX}1") if c not in header]
     if missing:
         raise ValueError(f"state record {path}: columns missing: {', '.join(missing)}")
-    cols = [header.index(c) for c in COLUMNS]
+    n = 1
+    while f"{ROTOR_PREFIX}{n + 1}" in header:
+        n += 1
+    names = (*COLUMNS, *(f"{ROTOR_PREFIX}{i}" for i in range(1, n + 1)))
+    cols = [header.index(c) for c in names]
     data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, ndmin=2)
-    return {name: data[:, i] for i, name in enumerate(COLUMNS)}
+    return {name: data[:, i] for i, name in enumerate(names)}
 
 
 @dataclass

@@ -127,13 +127,15 @@ def _torques_figure(plt: Any, flights: Sequence[Flight]) -> Any:
 
 
 def _rotors_figure(plt: Any, flights: Sequence[Flight], rotor_speed_max: float) -> Any:
-    fig, axs = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
-    fig.suptitle("Rotor speeds (eq. 4 allocation)")
+    n = sum(1 for k in flights[0].records[1] if k[0] == "w" and k[1:].isdigit()) if flights else 4
+    fig, axs = plt.subplots(n, 1, figsize=(9, 2.25 * n), sharex=True, squeeze=False)
+    axs = axs[:, 0]
+    fig.suptitle("Rotor speeds (control allocation)")
     for fl in flights:
         r = fl.records[1]
-        for j in range(4):
+        for j in range(n):
             axs[j].plot(r["t"], r[f"w{j + 1}"], color=COLORS[fl.law], label=LAW_LABELS[fl.law])
-    for j in range(4):
+    for j in range(n):
         axs[j].axhline(rotor_speed_max, color="k", lw=0.8, ls=":")
         axs[j].set_ylabel(f"Ω{j + 1} (rad/s)")
         axs[j].grid(True, alpha=0.3)

@@ -39,6 +39,17 @@ PROTOCOL_VERSION_ID = 300
 ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET = 32
 
 
+#: HEARTBEAT.type by rotor count (MAV_TYPE: a tricopter, quadrotor, hexarotor, octorotor; others generic).
+_ROTOR_TYPES = {3: mavlink.MAV_TYPE_TRICOPTER, 4: mavlink.MAV_TYPE_QUADROTOR, 6: mavlink.MAV_TYPE_HEXAROTOR,
+                8: mavlink.MAV_TYPE_OCTOROTOR}
+
+
+def vehicle_type(n_rotors: int) -> int:
+    """The MAV_TYPE a HEARTBEAT gives a multirotor of `n_rotors` rotors (ground stations pick icons and
+    mixers from it): MAV_TYPE_QUADROTOR for 4, HEXAROTOR for 6, ...; MAV_TYPE_GENERIC_MULTIROTOR otherwise."""
+    return _ROTOR_TYPES.get(n_rotors, mavlink.MAV_TYPE_GENERIC_MULTIROTOR)
+
+
 class ProtocolVersionMessage(mavlink.MAVLink_message):
     """PROTOCOL_VERSION (300): version, min_version, max_version (uint16), spec_version_hash and
     library_version_hash (uint8[8])."""

@@ -14,6 +14,7 @@ from fractions import Fraction
 from typing import Any
 
 from attctl.config.sections import STREAMS, AttctlConfig
+from attctl.core.geometry import MAX_ROTORS, Geometry
 from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.reference import FilterParams
 from attctl.core.registry import LAW_IDS, LAW_NAMES
@@ -44,7 +45,10 @@ class LiveSettings:
     max_tilt: float
     setpoint_timeout: float
     state_timeout: float
+    airmode: int = 0
+    failed_mask: int = 0  # bit i: rotor i+1 (output order) left out of the allocation
     streams: dict[str, float] = field(default_factory=dict)
+    fixed: dict[str, float] = field(default_factory=dict)  # the read-only CA_* values of the airframe
     version: int = 0  # bumped on every accepted change
 
     @classmethod
@@ -58,8 +62,14 @@ class LiveSettings:
             ref_bandwidth=cfg.reference.bandwidth, ref_rate_limit=cfg.reference.rate_limit,
             ref_accel_limit=cfg.reference.accel_limit, max_tilt=cfg.reference.max_tilt,
             setpoint_timeout=cfg.safety.setpoint_timeout, state_timeout=cfg.safety.state_timeout,
-            streams={n: float(getattr(s, n)) for n in STREAM_NAMES},
+            airmode=cfg.controller.airmode, failed_mask=sum(1 << (i - 1) for i in set(cfg.controller.failed_rotors)),
+            streams={n: float(getattr(s, n)) for n in STREAM_NAMES}, fixed=airframe_params(cfg.airframe.geometry()),
         )
+
+    @property
+    def failed_rotors(self) -> tuple[int, ...]:
+        """The rotors (0-based, output order) the allocation leaves out (ATC_ROT_FAIL)."""
+        return tuple(i for i in range(MAX_ROTORS) if self.failed_mask >> i & 1)
 
     def law_params(self) -> LawParams:
         return LawParams(self.k1, self.k2, Fraction(self.exp_num, self.exp_den), self.smoothing_width,
@@ -77,6 +87,25 @@ class ParamSpec:
     hi: float
     integer: bool = False
     doc: str = ""
+    readonly: bool = False
+
+
+#: PX4's rotor-geometry parameters (CA_ROTOR_COUNT, CA_ROTORn_PX/PY/PZ/AX/AY/AZ/CT/KM, n = 0..7; unused rotors 0),
+#: read-only here: the airframe comes from the configuration (airframe.preset / airframe.rotors), fixed at start.
+_ROTOR_FIELDS = (("PX", "position x, m (body FRD)"), ("PY", "position y, m"), ("PZ", "position z, m"),
+                 ("AX", "thrust axis x (body FRD)"), ("AY", "thrust axis y"), ("AZ", "thrust axis z"),
+                 ("CT", "thrust at full command, N"), ("KM", "moment ratio, m (> 0: counter-clockwise)"))
+
+
+def airframe_params(geometry: Geometry) -> dict[str, float]:
+    """The CA_* parameter values of `geometry` (PX4's names; rotors beyond its count are 0)."""
+    out = {"CA_ROTOR_COUNT": float(geometry.n)}
+    for i in range(MAX_ROTORS):
+        r = geometry.rotors[i] if i < geometry.n else None
+        values = (0.0,) * 8 if r is None else (*r.position, *r.axis, r.ct, r.km)
+        for (suffix, _), v in zip(_ROTOR_FIELDS, values, strict=True):
+            out[f"CA_ROTOR{i}_{suffix}"] = float(v)
+    return out
 
 
 PARAMS: tuple[ParamSpec, ...] = (
@@ -99,6 +128,14 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
     *(ParamSpec(sp.param, f"streams.{sp.name}", sp.min_hz, sp.max_hz, False, f"{sp.message} rate, Hz")
       for sp in STREAMS),
+    ParamSpec("MC_AIRMODE", "airmode", 0, 2, True, "thrust during desaturation (PX4's MC_AIRMODE): 0 = only "
+              "reduced, 1 = raised for roll/pitch, 2 = raised for roll/pitch/yaw"),
+    ParamSpec("ATC_ROT_FAIL", "failed_mask", 0, 2**MAX_ROTORS - 1, True,
+              "bitmask of failed rotors (bit 0 = rotor 1, output order) the allocation leaves out"),
+    ParamSpec("CA_ROTOR_COUNT", "fixed.CA_ROTOR_COUNT", 0, MAX_ROTORS, True, "number of rotors (read-only)",
+              readonly=True),
+    *(ParamSpec(f"CA_ROTOR{i}_{suffix}", f"fixed.CA_ROTOR{i}_{suffix}", -1e5, 1e5, False, f"rotor {i}: {doc} "
+                "(read-only)", readonly=True) for i in range(MAX_ROTORS) for suffix, doc in _ROTOR_FIELDS),
 )
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 ID_TO_LAW = {v: k for k, v in LAW_IDS.items()}
@@ -111,14 +148,17 @@ def get_param(live: LiveSettings, name: str) -> float:
         return float(LAW_IDS[live.law])
     if spec.attr.startswith("streams."):
         return float(live.streams[spec.attr.split(".", 1)[1]])
+    if spec.readonly:
+        return float(live.fixed.get(spec.name, 0.0))
     return float(getattr(live, spec.attr))
 
 
-def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
-    """A copy of `live` with `name` = `value`, or ParamError saying why not."""
-    if name not in PARAM_INDEX:
-        raise ParamError(f"unknown parameter {name!r}")
-    spec = PARAMS[PARAM_INDEX[name]]
+def _checked_value(spec: ParamSpec, value: float) -> float | int:
+    """`value` for `spec` (an int for integer parameters), or ParamError naming the parameter."""
+    name = spec.name
+    if spec.readonly:
+        raise ParamError(f"{name} is read-only: the airframe comes from the configuration (airframe.preset, "
+                         "airframe.rotors); change it there and restart")
     if not math.isfinite(value):
         raise ParamError(f"{name}: value must be finite, got {value}")
     if not (spec.lo <= value <= spec.hi):
@@ -126,7 +166,35 @@ def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
     if spec.integer:
         if abs(value - round(value)) > 1e-6:
             raise ParamError(f"{name}: must be an integer, got {value:g}")
-        value = int(round(value))
+        return int(round(value))
+    return value
+
+
+def _check_together(spec: ParamSpec, live: LiveSettings, new: LiveSettings) -> None:
+    """ParamError when the new value does not fit with the others (exponent, the airframe's rotors)."""
+    name = spec.name
+    if spec.attr in ("exp_num", "exp_den"):
+        try:
+            parse_exponent(Fraction(new.exp_num, new.exp_den))
+        except ValueError as exc:
+            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den}: {exc}") from exc
+        if Fraction(new.exp_num, new.exp_den) != Fraction(new.exp_num, new.exp_den).limit_denominator(99) or \
+                math.gcd(new.exp_num, new.exp_den) != 1:
+            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den} must be in lowest terms")
+    if spec.attr == "failed_mask":
+        n = int(live.fixed.get("CA_ROTOR_COUNT", MAX_ROTORS))
+        if new.failed_mask >> n:
+            raise ParamError(f"{name}: {new.failed_mask} names a rotor beyond rotor {n}, the airframe's last")
+        if n and new.failed_mask == (1 << n) - 1:
+            raise ParamError(f"{name}: {new.failed_mask} leaves no rotor")
+
+
+def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
+    """A copy of `live` with `name` = `value`, or ParamError saying why not."""
+    if name not in PARAM_INDEX:
+        raise ParamError(f"unknown parameter {name!r}")
+    spec = PARAMS[PARAM_INDEX[name]]
+    value = _checked_value(spec, value)
     if spec.attr == "law":
         new = replace(live, law=ID_TO_LAW[int(value)])
     elif spec.attr.startswith("streams."):
@@ -136,14 +204,7 @@ def set_param(live: LiveSettings, name: str, value: float) -> LiveSettings:
     else:
         changes: dict[str, Any] = {spec.attr: value}  # an int or a float, as the field's spec says
         new = replace(live, **changes)
-    if spec.attr in ("exp_num", "exp_den"):
-        try:
-            parse_exponent(Fraction(new.exp_num, new.exp_den))
-        except ValueError as exc:
-            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den}: {exc}") from exc
-        if Fraction(new.exp_num, new.exp_den) != Fraction(new.exp_num, new.exp_den).limit_denominator(99) or \
-                math.gcd(new.exp_num, new.exp_den) != 1:
-            raise ParamError(f"{name}: exponent {new.exp_num}/{new.exp_den} must be in lowest terms")
+    _check_together(spec, live, new)
     new.version = live.version + 1
     return new
 

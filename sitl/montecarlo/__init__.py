@@ -5,14 +5,16 @@ the section IV references, each with its own draw of the paper's "future work"
 uncertainties (configs/montecarlo.yaml): true inertia and drag (the law keeps the
 nominal model), Jr, Ω_r, the initial state, sensor noise, an output delay of whole
 control periods, the control period (a discrete set), a first-order rotor lag and
-the rotor-speed limits of the eq. (4) allocation. One numpy array holds a batch of
-runs; there is no Python loop over runs.
+the rotor-speed limits of the allocation (eq. (4) on the paper's '+' airframe, the default
+`airframe.preset` paper_plus; PX4's sequential desaturation on the N-rotor geometry of any other
+preset). One numpy array holds a batch of runs; there is no Python loop over runs.
 
     config.py      the study's strict YAML configuration (MonteCarloConfig, Dist, DRAW_SPECS)
     draws.py       the draws of each batch (seeded by batch and parameter), counter-based noise
     simulation.py  the batched closed loop over its stages; `simulate`
     control_stages.py    the controller side: sensor noise, the law, the delay line
-    actuation_stages.py  eq. (4) allocation, rotor lag
+    actuation_stages.py  eq. (4) allocation, rotor lag (paper_plus; compiled kernels with numba)
+    general_actuation.py PX4's allocation and the n-rotor lag for the other airframes (numpy)
     plant_stages.py      the true plant, its divergence guard, the metrics
     study.py       run_task, the local engine (work units, process pool), assemble, Study, the progress bar
     report.py      results.npz / .csv, summary.json / .md, plots

@@ -13,6 +13,9 @@ torques (`attctl.core.allocation.wrench`) of the mean speed over the step,
 
 With numba installed each stage runs its arithmetic in a compiled kernel instead
 (sitl/montecarlo/compiled.py: the same operations in the same order; the same bits).
+
+These stages are the paper's '+' airframe's (`airframe.preset` paper_plus); any other airframe's allocation
+and rotor lag are sitl/montecarlo/general_actuation.py's.
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from attctl.config.schema import ConfigError, build, merge, parse_set, read_yaml
 from attctl.core.registry import LAW_NAMES
 from sitl.montecarlo.config import DEFAULT_CONFIG, MonteCarloConfig
 from sitl.montecarlo.dask_engine import DaskEngineError, dask_available
+from sitl.montecarlo.general_actuation import general_note
 from sitl.montecarlo.report import plot_study, summarise, summary_markdown, write_results
 from sitl.montecarlo.study import run_study
 
@@ -87,6 +88,13 @@ def load_study_config(args: argparse.Namespace) -> MonteCarloConfig:
     return cfg
 
 
+def _announce(cfg: MonteCarloConfig) -> None:
+    """The study's start on stderr: which allocation runs when it is not the compiled paper_plus one."""
+    note = general_note(cfg)
+    if note is not None:
+        print(f"attctl montecarlo: {note}", file=sys.stderr, flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """`attctl montecarlo`: 0 on success, 2 on bad arguments or config, 1 on a runtime failure."""
     try:
@@ -117,6 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     work = cfg.runs * len(cfg.laws) * cfg.duration / min(cfg.draws.control_period.support_values())
     show = args.progress == "on" or (args.progress == "auto" and work > 2e7)
+    _announce(cfg)
     try:
         if engine == "dask":
             from sitl.montecarlo.dask_engine import run_study_dask

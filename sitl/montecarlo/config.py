@@ -150,8 +150,8 @@ DRAW_SPECS: dict[str, tuple[float, float, str, str]] = {
     "delay_periods": (0, 50, "periods", "output delay: torque applied this many control periods late"),
     "control_period": (1e-4, 0.02, "s", "control period = RK4 step (a discrete set: batched by period)"),
     "rotor_lag_tau": (0.0, 1.0, "s", "first-order rotor lag time constant, τ Ω̇ = Ω_cmd − Ω"),
-    "rotor_speed_min": (0.0, 1e5, "rad/s", "lower rotor-speed limit in the eq. (4) allocation"),
-    "rotor_speed_max": (1.0, 1e5, "rad/s", "upper rotor-speed limit in the eq. (4) allocation"),
+    "rotor_speed_min": (0.0, 1e5, "rad/s", "lower rotor-speed limit of the allocation"),
+    "rotor_speed_max": (1.0, 1e5, "rad/s", "upper rotor-speed limit of the allocation"),
 }
 VECTOR_DRAWS = ("inertia_scale", "drag_scale", "x0_angle_offset", "x0_rate_offset")
 
@@ -234,7 +234,10 @@ class MonteCarloConfig:
     duration: float = field_(10.0, lo=0.1, hi=600.0, doc="horizon, s")
     plant_substeps: int = field_(1, lo=1, hi=100, doc="RK4 steps per control period")
     allocation: str = field_("eq4", choices=("eq4", "ideal"),
-                             doc="eq4: bounded eq. (4) allocation; ideal: torques applied as commanded")
+                             doc="eq4: bounded allocation (eq. (4) on airframe preset paper_plus, PX4's sequential "
+                                 "desaturation on the others); ideal: torques applied as commanded")
+    airmode: int = field_(0, lo=0, hi=2, doc="PX4's MC_AIRMODE of the allocation on airframes other than "
+                                             "paper_plus: 0 disabled (PX4's default), 1 roll/pitch, 2 roll/pitch/yaw")
     max_rate: float = field_(100.0, lo=1.0, hi=1e6, doc="|body rate| beyond which a run is diverged, rad/s")
     gains: GainsConfig = field_(GainsConfig())
     airframe: AirframeConfig = field_(AirframeConfig())
@@ -254,6 +257,9 @@ class MonteCarloConfig:
                                  f"number (>= 2) of periods of {dt:g} s")
         if self.spec.settle_within > self.duration:
             raise ValueError(f"spec.settle_within: {self.spec.settle_within:g} s exceeds the duration")
+        if self.airmode != 0 and (self.allocation != "eq4" or self.airframe.model().is_paper_plus):
+            raise ValueError("airmode: PX4's MC_AIRMODE applies to the allocation of airframes other than "
+                             "paper_plus (eq. (4) has its own desaturation) with allocation: eq4")
         hover = self.hover_rotor_speed
         if self.draws.rotor_speed_max.support()[0] <= hover:
             raise ValueError(f"draws.rotor_speed_max: must exceed the hover speed {hover:.1f} rad/s")
@@ -262,6 +268,13 @@ class MonteCarloConfig:
 
     @property
     def hover_rotor_speed(self) -> float:
-        """Ω at which four rotors carry m·g, rad/s."""
+        """Ω at which four rotors carry m·g, rad/s (paper_plus); on another airframe the fastest rotor's speed
+        at hover thrust and zero torque (the pseudo-inverse of its effectiveness)."""
         a = self.airframe
-        return math.sqrt(a.mass * GRAVITY / (4.0 * a.thrust_coeff))
+        af = a.model()
+        if af.is_paper_plus:
+            return math.sqrt(a.mass * GRAVITY / (4.0 * a.thrust_coeff))
+        demand = np.zeros(6)
+        demand[5] = -af.hover_thrust  # Fz = −thrust (FRD)
+        share = np.linalg.pinv(af.rotors.effectiveness()) @ demand  # a_i = (Ω_i/Ω_max)²
+        return float(a.rotor_speed_max * math.sqrt(max(float(share.max()), 0.0)))

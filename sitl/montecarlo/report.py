@@ -208,6 +208,7 @@ def summarise(study: Study) -> dict:
         "batch_size": cfg.batch_size,
         "duration_s": cfg.duration,
         "allocation": cfg.allocation,
+        "airframe": cfg.airframe.preset,
         "workers": study.workers,
         "wall_s": study.wall_s,
         "runs_per_s_wall": total_runs / study.wall_s if study.wall_s > 0 else None,
@@ -221,8 +222,13 @@ def summarise(study: Study) -> dict:
 def spec_text(cfg: MonteCarloConfig) -> str:
     """The success specification in words (summary.json, summary.md)."""
     s = cfg.spec
-    alloc = (f"no eq. (4) allocation saturation lasting longer than {s.max_saturation:g} s"
-             if cfg.allocation == "eq4" else "ideal torques (no allocation)")
+    if cfg.allocation != "eq4":
+        alloc = "ideal torques (no allocation)"
+    elif cfg.airframe.model().is_paper_plus:
+        alloc = f"no eq. (4) allocation saturation lasting longer than {s.max_saturation:g} s"
+    else:
+        alloc = (f"no allocation saturation ({cfg.airframe.preset}, PX4 sequential desaturation, MC_AIRMODE "
+                 f"{cfg.airmode}) lasting longer than {s.max_saturation:g} s")
     return (f"success = every axis |z1| ≤ {s.settle_tol:g} rad from t ≤ {s.settle_within:g} s to the end of the "
             f"{cfg.duration:g} s horizon, {alloc}, and not diverged (non-finite state or |rate| > "
             f"{cfg.max_rate:g} rad/s)")

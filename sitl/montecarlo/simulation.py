@@ -25,7 +25,10 @@ contiguous array. With numba installed (the `fast` extra) each stage runs its
 arithmetic in a compiled kernel instead (sitl/montecarlo/compiled.py: the same
 operations in the same order, numpy's transcendental functions; the same bits).
 
-The rotor lag and its mean-speed torques: sitl/montecarlo/actuation_stages.py.
+The rotor lag and its mean-speed torques: sitl/montecarlo/actuation_stages.py. All of the above is the
+paper's '+' airframe (`airframe.preset` paper_plus, the default); on any other airframe the allocation and
+the rotor lag are sitl/montecarlo/general_actuation.py's (PX4's sequential desaturation on the airframe's
+N-rotor geometry, numpy only; `Paths.general`), the rest of the step is the same.
 """
 
 from __future__ import annotations
@@ -35,10 +38,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from attctl.core.model import Airframe
 from sitl.montecarlo.actuation_stages import Allocation, RotorLagStage
 from sitl.montecarlo.config import MonteCarloConfig
 from sitl.montecarlo.control_stages import DelayLine, LawStage, SensorNoise
 from sitl.montecarlo.draws import Draws
+from sitl.montecarlo.general_actuation import GeneralAllocation, GeneralRotorLagStage
 from sitl.montecarlo.plant_stages import DivergenceGuard, MetricsStage, PlantStage, initial_state, true_plant
 
 RUN_METRICS = ("diverged", "sat_max_s", "sat_frac", "success")
@@ -51,22 +56,38 @@ class Paths:
 
     noise: bool
     delay: int  # length of the delay line (max delay + 1), 0 = no delay stage
-    eq4: bool
+    eq4: bool  # the paper's '+' with eq. (4) (`Allocation`, compiled kernels when numba is installed)
     lag: bool
     varying_limits: bool
+    general: bool = False  # another airframe: PX4's allocation on its geometry (`GeneralAllocation`, numpy)
 
 
 def paths(cfg: MonteCarloConfig) -> Paths:
     """The optional stages of every batch of the study `cfg`."""
     d = cfg.draws
     max_delay = int(d.delay_periods.support()[1])
+    bounded = cfg.allocation == "eq4"
+    general = bounded and not cfg.airframe.model().is_paper_plus
     return Paths(
         noise=d.angle_noise_std.support()[1] > 0 or d.rate_noise_std.support()[1] > 0,
         delay=max_delay + 1 if max_delay > 0 else 0,
-        eq4=cfg.allocation == "eq4",
-        lag=cfg.allocation == "eq4" and d.rotor_lag_tau.support()[1] > 0,
+        eq4=bounded and not general,
+        lag=bounded and d.rotor_lag_tau.support()[1] > 0,
         varying_limits=d.rotor_speed_min.varies or d.rotor_speed_max.varies,
+        general=general,
     )
+
+
+def actuation(cfg: MonteCarloConfig, af: Airframe, d: Draws, dt: float, p: Paths
+              ) -> tuple[Allocation | GeneralAllocation | None, RotorLagStage | GeneralRotorLagStage | None]:
+    """The allocation and rotor-lag stages of a group (None where the configuration has none)."""
+    if p.general:
+        gen = GeneralAllocation(cfg, af, d)
+        return gen, (GeneralRotorLagStage(d.rotor_lag_tau, dt, gen.hover_speed(), gen.forward) if p.lag else None)
+    if not p.eq4:
+        return None, None
+    alloc = Allocation(cfg, af, d, p.varying_limits)
+    return alloc, (RotorLagStage(d.rotor_lag_tau, dt, alloc.mixer, af.hover_thrust) if p.lag else None)
 
 
 # ---------------------------------------------------------------------------
@@ -87,8 +108,7 @@ def simulate_group(law: str, cfg: MonteCarloConfig, d: Draws, dt: float,
     af = cfg.airframe.model()
     control = LawStage(law, cfg, af, np.arange(n) * dt, SensorNoise(d) if p.noise else None, B)
     delay = DelayLine(p.delay, d.delay_periods) if p.delay else None
-    alloc = Allocation(cfg, af, d, p.varying_limits) if p.eq4 else None
-    rotors = RotorLagStage(d.rotor_lag_tau, dt, alloc.mixer, af.hover_thrust) if alloc is not None and p.lag else None
+    alloc, rotors = actuation(cfg, af, d, dt, p)
     plant = PlantStage(true_plant(af, d), B)
     metrics = MetricsStage(dt, cfg.duration, B, cfg.spec.settle_tol)
     x = initial_state(d)

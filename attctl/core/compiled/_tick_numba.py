@@ -1,14 +1,15 @@
 """The numba kernel of attctl.core.compiled.tick_kernel (imported only when `controller.kernel: numba` asks for it).
 
-One function, `controller_step`, is the scalar tick of attctl.control.controller.AttitudeController — setpoint filter
-(attctl.core.reference.ScalarFilter / _filter_axis), paper law (attctl.core.laws.ScalarBacksteppingLaw, eqs.
-9–16 with the shapings of eqs. 11, 24, 25), eq. (4) allocation (attctl.core.allocation.ScalarMixer.allocate)
-and the normalised rotor commands — written operation for operation as the Python forms evaluate it, in the
+One function, `controller_step`, is the reference and law of attctl.control.controller.AttitudeController's
+tick — setpoint filter (attctl.core.reference.ScalarFilter / _filter_axis), paper law
+(attctl.core.laws.ScalarBacksteppingLaw, eqs. 9–16 with the shapings of eqs. 11, 24, 25) — written operation
+for operation as the Python forms evaluate it, in the
 same order, with no fast-math (no reassociation, no fused multiply-add). The transcendental calls (pow, exp,
 expm1) go to the same C library as CPython's float operations, so the results are the same bits;
 tests/unit/test_tick_kernel.py checks that on random states, every law and mode, and a closed loop.
 Module-level functions, so that numba's on-disk cache (cache=True) serves every process after the first.
-Units as in the Python forms: rad, rad/s, rad/s², N·m, N, rad/s for rotor speeds.
+The control allocation after it is the controller's own (attctl.core.rotor_allocation, for every airframe).
+Units as in the Python forms: rad, rad/s, rad/s², N·m.
 """
 
 from __future__ import annotations
@@ -17,20 +18,21 @@ import math
 
 import numba
 
-from attctl.core.allocation import YAW_TIE_REL as _YAW_TIE_REL
+from attctl.core.rotor_allocation import allocate_flat
 
 jit = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
+#: The control allocation, compiled: attctl.core.rotor_allocation.allocate_flat itself (one source for CPython
+#: and numba), called on float64 arrays (its parameter vector and an output of n rotor speeds).
+allocate = jit(allocate_flat)
+
 _PI = math.pi
 _TAU = 2.0 * math.pi
-_INF = math.inf
 
 # Indices of the parameter vector built by attctl.core.compiled.tick_kernel.kernel_params.
-# The law's constants (ScalarBacksteppingLaw.constants), the filter's, the mixer's (ScalarMixer.constants), Ω_max.
+# The law's constants (ScalarBacksteppingLaw.constants), then the filter's.
 (K1, K2, A, WIDTH, JX, JY, JZ, KD0, KD1, KD2, JR_OR,
- C3, C2, C1, K_HI, K_LO, RL, AL,
- SPAN, T_MIN, T_MAX, EPS, C, W_LO, W_HI, ARM, YAW, LIM, RA0, RB0, RA1, RB1, RA2, RB2, RA3, RB3, Y0, Y1, Y2, Y3,
- W_MAX, N_PARAMS) = range(42)
+ C3, C2, C1, K_HI, K_LO, RL, AL, N_PARAMS) = range(19)
 
 LAW_CBSC, LAW_SFTBSC, LAW_NFTBSC = 0, 1, 2
 SFTBSC_Z_FLOOR = 1e-15  # attctl.core.shaping.SFTBSC_Z_FLOOR (checked equal by the kernel's test)
@@ -128,98 +130,6 @@ def _axis_law(P, law, angle, rate, ra, rr, rc, f, j):
 
 
 @jit
-def _max4(a, b, c, d):
-    # builtin max(a, b, c, d): the first maximal item
-    m = a
-    if b > m:
-        m = b
-    if c > m:
-        m = c
-    if d > m:
-        m = d
-    return m
-
-
-@jit
-def _min4(a, b, c, d):
-    m = a
-    if b < m:
-        m = b
-    if c < m:
-        m = c
-    if d < m:
-        m = d
-    return m
-
-
-@jit
-def _yaw_room(span, di, dj, ei, ej, g):
-    # one unordered rotor pair of ScalarMixer.allocate's yaw step
-    b = ei - ej
-    lim_b = _YAW_TIE_REL * (abs(ei) + abs(ej))
-    if b > lim_b:
-        gp = (span - (di - dj)) / b
-    elif b < -lim_b:
-        gp = (span - (dj - di)) / (ej - ei)
-    else:
-        return g
-    return gp if gp < g else g
-
-
-@jit
-def _clean(x, lim):
-    return 0.0 if not math.isfinite(x) else (-lim if x < -lim else (lim if x > lim else x))
-
-
-@jit
-def _rotor(P, t, t_min, t_max):
-    t = t_min if t < t_min else (t_max if t > t_max else t)
-    w = math.sqrt(t / P[C])
-    wl, wh = P[W_LO], P[W_HI]
-    return wl if w < wl else (wh if w > wh else w)
-
-
-@jit
-def _allocate(P, thrust, ur, up, uy):
-    # attctl.core.allocation.ScalarMixer.allocate (eq. 4 with sequential desaturation)
-    lim = P[LIM]
-    th = 0.0 if not math.isfinite(thrust) else (0.0 if thrust < 0.0 else (lim if thrust > lim else thrust))
-    ur, up, uy = _clean(ur, lim), _clean(up, lim), _clean(uy, lim)
-    span, t_min, t_max = P[SPAN], P[T_MIN], P[T_MAX]
-    d0, d1 = ur * P[RA0] + up * P[RB0], ur * P[RA1] + up * P[RB1]
-    d2, d3 = ur * P[RA2] + up * P[RB2], ur * P[RA3] + up * P[RB3]
-    spread = _max4(d0, d1, d2, d3) - _min4(d0, d1, d2, d3)
-    scale = 1.0
-    if spread > span:
-        scale = span / (1e-300 if spread < 1e-300 else spread)
-        d0, d1, d2, d3 = d0 * scale, d1 * scale, d2 * scale, d3 * scale
-    e0, e1, e2, e3 = uy * P[Y0], uy * P[Y1], uy * P[Y2], uy * P[Y3]
-    g = _INF
-    g = _yaw_room(span, d0, d1, e0, e1, g)
-    g = _yaw_room(span, d0, d2, e0, e2, g)
-    g = _yaw_room(span, d0, d3, e0, e3, g)
-    g = _yaw_room(span, d1, d2, e1, e2, g)
-    g = _yaw_room(span, d1, d3, e1, e3, g)
-    g = _yaw_room(span, d2, d3, e2, e3, g)
-    g = 0.0 if g < 0.0 else (1.0 if g > 1.0 else g)
-    d0, d1, d2, d3 = d0 + g * e0, d1 + g * e1, d2 + g * e2, d3 + g * e3
-    lo = t_min - _min4(d0, d1, d2, d3)
-    hi = t_max - _max4(d0, d1, d2, d3)
-    want = th / 4.0
-    top = hi if hi > lo else lo
-    base = lo if want < lo else (top if want > top else want)
-    w0, w1 = _rotor(P, base + d0, t_min, t_max), _rotor(P, base + d1, t_min, t_max)
-    w2, w3 = _rotor(P, base + d2, t_min, t_max), _rotor(P, base + d3, t_min, t_max)
-    c = P[C]
-    t0, t1, t2, t3 = c * w0 * w0, c * w1 * w1, c * w2 * w2, c * w3 * w3
-    arm = P[ARM]
-    u1 = t0 + t1 + t2 + t3  # eq. (4) forward (wrench_scalar)
-    tau = (arm * (t1 - t3), arm * (t2 - t0), P[YAW] * (t1 - t0 - t2 + t3))
-    sat = scale < 1.0 or g < 1.0 or abs(base - want) > P[EPS]
-    return (w0, w1, w2, w3), u1, tau, sat
-
-
-@jit
 def _paper_reference(t):
     # attctl.core.reference.paper_reference_scalar: section IV's references at t (s), ξ_d wrapped
     s1, c1 = math.sin(t), math.cos(t)
@@ -233,20 +143,19 @@ def _paper_reference(t):
 # One signature, compiled when the module is imported (or loaded from the cache): ints and numpy scalars are
 # converted to it, nothing is ever compiled a second time in the middle of a flight.
 _f = numba.float64
-_SIGNATURE = (numba.float64[::1], numba.int64, numba.boolean, numba.int64, _f, *([_f] * 15), *([_f] * 7),
-              numba.boolean)
+_SIGNATURE = (numba.float64[::1], numba.int64, numba.boolean, numba.int64, _f, *([_f] * 15), *([_f] * 6))
 
 
 @numba.njit(_SIGNATURE, cache=True, nogil=True, error_model="numpy", fastmath=False)
 def controller_step(P, law, filt, n, h, x0, x1, x2, x3, x4, x5, x6, x7, x8, g0, g1, g2, g3, g4, g5,
-                    phi, theta, psi, p, q, r, thrust, armed):
+                    phi, theta, psi, p, q, r):
     """One tick of AttitudeController.update (see the module docstring).
 
     `filt`: x0..x8 are the setpoint filter's state (angle rad, rate rad/s, accel rad/s²), advanced n sub-steps
     of h s towards the target g0..g2 (rad) with rate feed-forward g3..g5 (rad/s); else the reference is the
-    paper's (section IV) at x0 = time since the mode's entry (s). Returns (ξ_d, ξ̇_d, ξ̈_d), z1, z2, torque
-    demand, realised torque, thrust, rotor speeds, controls, saturated, flags (1: non-finite torque demand
-    replaced by 0, 2: out-of-range controls replaced by 0)."""
+    paper's (section IV) at x0 = time since the mode's entry (s). Returns (ξ_d, ξ̇_d, ξ̈_d), z1, z2, the torque
+    demand (N·m) and flags (1: a non-finite torque demand replaced by 0).
+    """
     if filt:
         rl = P[RL]
         x0, x3, x6 = _filter_axis(P, n, h, g0, _clamp_sym(g3, rl), x0, x3, x6)
@@ -268,14 +177,4 @@ def controller_step(P, law, filt, n, h, x0, x1, x2, x3, x4, x5, x6, x7, x8, g0, 
         flags = 1
         u0 = u1_ = u2 = 0.0
     ref = ((x0, x1, x2), (x3, x4, x5), (x6, x7, x8))
-    z1, z2, u = (z1_0, z1_1, z1_2), (z2_0, z2_1, z2_2), (u0, u1_, u2)
-    if not armed:
-        zero3, zero4 = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)
-        return ref, z1, z2, u, zero3, 0.0, zero4, zero4, False, flags
-    w, u1, tau, sat = _allocate(P, thrust, u0, u1_, u2)
-    wm = P[W_MAX]
-    c0, c1, c2, c3 = w[0] / wm, w[1] / wm, w[2] / wm, w[3] / wm
-    if not (0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0):
-        flags |= 2
-        c0 = c1 = c2 = c3 = 0.0
-    return ref, z1, z2, u, tau, u1, w, (c0, c1, c2, c3), sat, flags
+    return ref, (z1_0, z1_1, z1_2), (z2_0, z2_1, z2_2), (u0, u1_, u2), flags

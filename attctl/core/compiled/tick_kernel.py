@@ -1,10 +1,11 @@
 """The controller tick compiled (`controller.kernel: numba`; `pip install 'attctl[fast]'`).
 
-attctl.control.controller.AttitudeController's Python tick (setpoint filter → paper law → eq. (4) allocation →
-normalised commands) is the reference; attctl.core.compiled._tick_numba.controller_step is the same arithmetic in
-one compiled call, the same bits (tests/unit/test_tick_kernel.py); the daemon's tick as wired takes ~2.2×
-less time. It covers the paper's three laws with `controller.kinematics: paper`; other laws and the Euler
-kinematics keep the Python tick. `load_kernel` imports numba (~0.3 s) and the kernel from numba's on-disk
+attctl.control.controller.AttitudeController's Python tick (setpoint filter → paper law → control allocation →
+normalised commands) is the reference; attctl.core.compiled._tick_numba.controller_step is its reference and law
+in one compiled call and _tick_numba.allocate the control allocation (attctl.core.rotor_allocation.allocate_flat,
+the very same source compiled: every airframe, the matrix form), the same bits (tests/unit/test_tick_kernel.py).
+It covers the paper's three laws with `controller.kinematics: paper`; other laws and the Euler kinematics keep
+the Python tick. `load_kernel` imports numba (~0.3 s) and the kernel from numba's on-disk
 cache (compiled on first use, a few seconds): the daemon calls it when it opens, never in a constructor.
 """
 
@@ -16,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from attctl.core.allocation import ScalarMixer
 from attctl.core.laws import PAPER_LAWS, ScalarBacksteppingLaw
 from attctl.core.reference import FilterParams, filter_coefficients
 from attctl.core.registry import LAW_IDS
@@ -39,6 +39,12 @@ def load_kernel(choice: str) -> Callable[..., Any] | None:
     return _tick_numba.controller_step
 
 
+def compiled_allocator() -> Callable[..., Any]:
+    """attctl.core.rotor_allocation.allocate_flat compiled by numba (_tick_numba.allocate; call after `load_kernel`
+    gave the kernel: ImportError without numba)."""
+    return importlib.import_module("attctl.core.compiled._tick_numba").allocate
+
+
 def law_id(law: str, kinematics: str) -> int | None:
     """The kernel's number for `law` (its ATC_LAW value), None when the compiled tick does not cover it
     (attctl's own laws, `kinematics: euler`)."""
@@ -47,8 +53,7 @@ def law_id(law: str, kinematics: str) -> int | None:
     return LAW_IDS[law]
 
 
-def kernel_params(law: ScalarBacksteppingLaw, fp: FilterParams, mixer: ScalarMixer, w_max: float) -> np.ndarray:
+def kernel_params(law: ScalarBacksteppingLaw, fp: FilterParams) -> np.ndarray:
     """The kernel's parameter vector (layout: the index names of attctl.core.compiled._tick_numba): the law's constants,
-    the setpoint filter's (`filter_coefficients`, as ScalarFilter uses them), the mixer's constants, Ω_max
-    (rad/s)."""
-    return np.array((*law.constants(), *filter_coefficients(fp), *mixer.constants(), w_max), dtype=float)
+    then the setpoint filter's (`filter_coefficients`, as ScalarFilter uses them)."""
+    return np.array((*law.constants(), *filter_coefficients(fp)), dtype=float)

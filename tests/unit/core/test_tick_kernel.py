@@ -161,5 +161,5 @@ def test_the_kernels_constants_are_the_cores() -> None:
     ids = tuple(tick_kernel.law_id(law, "paper") for law in ("cbsc", "sftbsc", "nftbsc"))
     assert ids == (_tick_numba.LAW_CBSC, _tick_numba.LAW_SFTBSC, _tick_numba.LAW_NFTBSC)
     py, _, _, _ = _pair()
-    p = tick_kernel.kernel_params(py.law, py.filter.params, py.mixer, py.w_max)  # type: ignore[arg-type]
+    p = tick_kernel.kernel_params(py.law, py.filter.params)  # type: ignore[arg-type]
     assert p.shape == (_tick_numba.N_PARAMS,) and p.flags.c_contiguous

@@ -58,7 +58,7 @@ def test_state_schema_units_and_fields() -> None:
     for field, unit in units.items():
         assert unit in props[field]["description"], field
     assert props["attitude"]["minItems"] == props["attitude"]["maxItems"] == 3
-    assert props["rotor_speed"]["maxItems"] == 4
+    assert (props["rotor_speed"]["minItems"], props["rotor_speed"]["maxItems"]) == (1, 8)  # one per rotor
     assert "lyapunov" in props  # optional; anything else is allowed too
 
 

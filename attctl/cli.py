@@ -84,6 +84,7 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="vehicle instance N (as PX4's -i): sysid N+1, sim port 4560+N, offboard ports "
                         "14540+N / 14580+N, GCS local port 18570+N; --set still overrides")
     p.add_argument("--tlog", help="record all MAVLink traffic to this .tlog file")
+    p.add_argument("--ulog", metavar="FILE", help="ULog flight log of the whole run (same as --set record.ulog=FILE)")
     p.add_argument("--params", metavar="FILE",
                    help="parameter file (default: $XDG_STATE_HOME/attctl/params-<sysid>.yaml); same as "
                         "--set params.file=FILE")
@@ -106,10 +107,12 @@ def _run_config(args: argparse.Namespace) -> AttctlConfig:
     sets = instance_sets(args.instance) + list(args.set)
     if args.params:
         sets.append(f"params.file={args.params}")
+    if args.ulog:
+        sets.append(f"record.ulog={args.ulog}")
     if args.no_params:
         sets.append("params.store=false")
     cfg = load_config(AttctlConfig, args.config, sets)
-    for fname in (args.tlog, cfg.record.tlog, cfg.record.state_file):
+    for fname in (args.tlog, cfg.record.tlog, cfg.record.state_file, cfg.record.ulog):
         if fname and not Path(fname).resolve().parent.is_dir():
             raise ConfigError(f"output directory of {fname} does not exist")
     return cfg

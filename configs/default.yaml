@@ -72,6 +72,7 @@ links:
   sysid: 1
   compid: 1
   sim: udpout:127.0.0.1:4560
+  sim_rates: sensor
   gcs: udpout:127.0.0.1:14550
   gcs_local_port: 18570
   offboard: udpout:127.0.0.1:14540
@@ -112,6 +113,10 @@ telemetry:
 record:
   tlog: null
   state_file: null
+  ulog: null
+  flight_logs: true
+  ulog_hz: 100.0
+  log_dir: null
 params:
   store: true
   file: null

@@ -23,6 +23,10 @@ sim:
                            # HEARTBEAT or HIL_ACTUATOR_CONTROLS (signed, with signing on) is served, nobody else
   client_timeout: 3.0      # wall s: a client silent this long gives way to the next valid sender (one whose
                            # socket closed gives way at once); others' datagrams are counted (foreign), ignored
+  protocol: udp            # udp: our datagram protocol | px4: PX4's simulator interface, a TCP server on
+                           # sim.port that the controller connects to (HIL_SENSOR + HIL_STATE_QUATERNION, lockstep)
+  state_rates_frame: frd   # px4: frame of HIL_STATE_QUATERNION's body rates; flu = as RotorPy sends them (pitch and
+                           # yaw rate negated); the HIL_SENSOR gyro is always body FRD
 
 # The controller's airframe section (attctl.config.sections.AirframeConfig, same keys and defaults as
 # configs/default.yaml), so that the plant flies the parameters the controller assumes.

@@ -15,6 +15,7 @@ from typing import Any
 from attctl.config.schema import ConfigError
 from attctl.mavlink.udp import LinkError
 from sitl.config import SitlConfig, load_sitl_config
+from sitl.px4_server import Px4SitlServer
 from sitl.server import SitlServer
 
 
@@ -32,10 +33,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _open_server(cfg: SitlConfig) -> SitlServer | int:
-    """The server (key read, port bound, truth record open), or exit code 2 after saying what is wrong."""
+def _open_server(cfg: SitlConfig) -> SitlServer | Px4SitlServer | int:
+    """The server (key read, port bound, truth record open), or exit code 2 after saying what is wrong.
+    `sim.protocol: px4` serves PX4's simulator interface (sitl.px4_server), else our UDP protocol."""
     try:
-        return SitlServer(cfg)
+        return Px4SitlServer(cfg) if cfg.sim.protocol == "px4" else SitlServer(cfg)
     except ConfigError as exc:  # e.g. an unusable signing.key_file
         print(f"attctl sitl: config error: {exc}", file=sys.stderr)
     except LinkError as exc:

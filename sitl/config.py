@@ -106,11 +106,19 @@ class SimConfig:
                                 doc="serve only this sender, HOST:PORT on loopback; null = the first valid sender")
     client_timeout: float = field_(3.0, lo=0.1, hi=3600.0,
                                    doc="a client silent this long (wall s) gives way to the next valid sender")
+    protocol: str = field_("udp", choices=("udp", "px4"),
+                           doc="udp: our datagram protocol (ATTITUDE + HIL_STATE_QUATERNION); px4: PX4's simulator "
+                               "interface, a TCP server on sim.port (HIL_SENSOR + HIL_STATE_QUATERNION, lockstep)")
+    state_rates_frame: str = field_("frd", choices=("frd", "flu"),
+                                    doc="px4: the frame of HIL_STATE_QUATERNION's body rates (flu: as RotorPy sends "
+                                        "them, pitch and yaw rate negated; the HIL_SENSOR gyro stays FRD)")
 
     def validate(self) -> None:
         us = self.dt * 1e6
         if abs(us - round(us)) > 1e-6:
             raise ValueError(f"sim.dt: {self.dt} s is not a whole number of microseconds")
+        if self.protocol == "px4" and self.mode != "lockstep":
+            raise ValueError("sim.protocol: px4 is served in lockstep only (sim.mode: lockstep)")
 
     @property
     def dt_us(self) -> int:

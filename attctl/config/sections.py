@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass
 
@@ -209,7 +210,12 @@ class SafetyConfig:
 class LinksConfig:
     sysid: int = field_(1, lo=1, hi=255, doc="MAVLink system id")
     compid: int = field_(1, lo=1, hi=255, doc="MAVLink component id")
-    sim: str = field_("udpout:127.0.0.1:4560", doc="sim link (pymavlink connection string)")
+    sim: str = field_("udpout:127.0.0.1:4560", doc="sim link: udpout:/udpin:HOST:PORT (our SITL's UDP protocol) or "
+                                                 "tcp:HOST:PORT (PX4's simulator interface: we connect, port 4560 "
+                                                 "by default)")
+    sim_rates: str = field_("sensor", choices=("sensor", "state"),
+                            doc="tcp sim link: body rates from the HIL_SENSOR gyro (sensor, body FRD) or from "
+                                "HIL_STATE_QUATERNION (state)")
     gcs: str = field_("udpout:127.0.0.1:14550", doc="ground-station link")
     gcs_local_port: int = field_(18570, lo=0, hi=65535, doc="our UDP port for the GCS link, 0 = any")
     offboard: str = field_("udpout:127.0.0.1:14540", doc="offboard-app link")
@@ -227,12 +233,19 @@ class LinksConfig:
                                                                "to fit (as PX4's mavlink -r)")
 
     def validate(self) -> None:
+        sim = self.sim.strip()
+        if sim.startswith("tcp:") and not _TCP_SIM.fullmatch(sim):
+            raise ValueError(f"sim: {sim!r}: expected tcp:HOST:PORT (PORT 1-65535, 4560 when left out)")
         for key in ("gcs", "offboard"):
             kind, _, rest = getattr(self, key).strip().partition(":")
             host = rest.rpartition(":")[0].strip("[]")
             if kind == "udpout" and host and not _loopback(host) and _loopback(self.bind):
                 raise ValueError(f"{key}: remote {host} is not on loopback while bind is {self.bind}: set "
                                  "links.bind to the local address that reaches it (0.0.0.0: every interface)")
+
+
+_TCP_SIM = re.compile(r"tcp:(\[[0-9A-Fa-f:.]+\]|[^:\[\]]+)(:(6553[0-5]|655[0-2]\d|65[0-4]\d\d|6[0-4]\d{3}|[1-5]\d{4}"
+                      r"|[1-9]\d{0,3}))?")
 
 
 def _loopback(host: str) -> bool:
@@ -324,6 +337,12 @@ class TelemetryConfig:
 class RecordConfig:
     tlog: str | None = field_(None, doc="record all MAVLink traffic to this .tlog")
     state_file: str | None = field_(None, doc="per-tick state record (.csv)")
+    ulog: str | None = field_(None, doc="ULog flight log of the whole run (.ulg; docs/logs.md)")
+    flight_logs: bool = field_(True, doc="a ULog per flight (arming to disarming) in log_dir, as PX4 logs")
+    ulog_hz: float = field_(100.0, lo=0.0, hi=10000.0, doc="ULog data rate, Hz of control time; 0 = every tick "
+                                                           "(PX4's logger writes attitude topics at 50-100 Hz)")
+    log_dir: str | None = field_(None, doc="the per-flight logs' directory, served over MAVLink (LOG_REQUEST_*); "
+                                      "null: $XDG_STATE_HOME/attctl/log-<sysid>")
 
 
 @dataclass(frozen=True)

@@ -41,3 +41,21 @@ def classify_step(prev_t_us: int | None, t_us: int, period_us: int) -> str:
     if dt_us == 0:
         return "repeat"
     return "ok" if dt_us == period_us else "mismatch"
+
+
+#: The longest simulator step a variable-step lockstep link accepts (PX4's simulator interface), µs.
+MAX_SIM_STEP_US = 100_000
+
+
+def classify_variable_step(prev_t_us: int | None, t_us: int, max_step_us: int = MAX_SIM_STEP_US) -> str:
+    """What a state stamped t_us (µs) means when the simulator's step IS the control period (PX4's simulator
+    interface: the clock follows HIL_SENSOR.time_usec): 'first', 'restart' (time went back by more than a
+    step bound: the simulator restarted), 'refused' (a step ≤ 0 or > `max_step_us`: not a sane step) or 'ok'."""
+    if prev_t_us is None:
+        return "first"
+    dt_us = t_us - prev_t_us
+    if dt_us < -max_step_us:
+        return "restart"
+    if dt_us <= 0 or dt_us > max_step_us:
+        return "refused"
+    return "ok"

@@ -33,7 +33,7 @@ MAV = mio.MAV
 
 
 #: Configuration keys whose values are file paths or secrets: published as "<set>" (or null when unset).
-_PRIVATE_SUFFIXES = ("_file", "_path", "_dir", "password", "tlog", "zenoh_config")
+_PRIVATE_SUFFIXES = ("_file", "_path", "_dir", "password", "tlog", "ulog", "zenoh_config")
 
 
 def redact_paths(doc: dict[str, Any]) -> dict[str, Any]:
@@ -77,6 +77,7 @@ class Reporter:
         self.telemetry: Any = None
         self.tlog: mio.TlogWriter | None = None
         self.recorder: StateRecorder | None = None
+        self.ulog: Any = None  # attctl.daemon.ulog_writer.FlightLogs
         self.thrust_max = thrust_max
         self.autopilot = MAV.MAV_AUTOPILOT_PX4 if cfg.mavlink.autopilot == "px4" else MAV.MAV_AUTOPILOT_GENERIC
         self.period_us = 1e6 / cfg.controller.rate_hz
@@ -218,6 +219,8 @@ class Reporter:
                 self.tlog.flush()
             if self.recorder is not None:
                 self.recorder.flush()
+            if self.ulog is not None:
+                self.ulog.flush()
 
     def record(self, sample: TickSample) -> None:
         """One tick's sample: kept as the last one, into the state record and the telemetry (each only when
@@ -229,5 +232,7 @@ class Reporter:
         tm, rec = self.telemetry, self.recorder
         if rec is not None:
             rec.write(sample)
+        if self.ulog is not None:
+            self.ulog.record(sample, self.params.live)
         if tm is not None and tm.state_due(sample.t):
             tm.publish_state(sample.t, state_doc(sample))

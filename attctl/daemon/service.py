@@ -45,24 +45,29 @@ from attctl.config.sections import AttctlConfig
 from attctl.control.commander import Commander
 from attctl.control.controller import AttitudeController
 from attctl.control.events import EventSink, InjectedFault, Severity
+from attctl.control.vehicle import MAX_SIM_STEP_US
 from attctl.core.compiled.tick_kernel import load_kernel
 from attctl.daemon.faults import FAULT_ENV, FaultHook
 from attctl.daemon.logs import level_of, log
 from attctl.daemon.loop import FixedRateClock, LoopStats, Waiter, apply_realtime
+from attctl.daemon.px4_link import is_tcp, make_sim_link
 from attctl.daemon.recorder import StateRecorder
 from attctl.daemon.reporting import Reporter
 from attctl.daemon.sdnotify import Notifier
 from attctl.daemon.sim_link import SimLink
 from attctl.daemon.tick import Tick
+from attctl.daemon.ulog_writer import FlightLogs, default_log_dir
 from attctl.gcs import services
 from attctl.gcs.commands import CommandHandler
 from attctl.gcs.links import GcsLinks, LinkPolicy, LinkSpec
+from attctl.gcs.logs import LogService
 from attctl.gcs.params import ParamService
 from attctl.gcs.receiver import GcsReceiver
 from attctl.gcs.setpoints import setpoint_handler
 from attctl.gcs.streams import StreamScheduler
 from attctl.mavlink import codec as mio
 from attctl.mavlink.signing import signing_key_from_file
+from attctl.mavlink.tcp import parse_sim_endpoint
 from attctl.mavlink.udp import parse_connection
 from attctl.params.store import ParamStore, ParamStoreError, default_path
 from attctl.params.table import LiveSettings
@@ -102,7 +107,7 @@ class Daemon:
         self.sysid = links.sysid
         for name, ep in (("sim", links.sim), ("gcs", links.gcs), ("offboard", links.offboard)):
             try:
-                parse_connection(ep)
+                (parse_sim_endpoint if name == "sim" else parse_connection)(ep)  # sim: also tcp:HOST:PORT
             except ValueError as exc:
                 raise ConfigError(f"links.{name}: {exc}") from exc
         self.key: bytes | None = None  # read from signing.key_file by open() (load_key): constructors do no I/O
@@ -122,7 +127,8 @@ class Daemon:
         commander = Commander(cfg.mode, safety.auto_arm, safety.offboard_auto_resume)
         self.tick = Tick(commander, controller, self.sim, self.stats, self.params,
                          lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
-                         lockstep_state_timeout=safety.lockstep_state_timeout)
+                         lockstep_state_timeout=safety.lockstep_state_timeout,
+                         max_step_us=MAX_SIM_STEP_US if is_tcp(links.sim) else None)
         start = clock()
         # the stream schedule runs on the stream clock: sim time in lockstep, from 0 (Reporter.stream_clock)
         scheduler = StreamScheduler(0.0 if cfg.controller.lockstep else start)
@@ -134,10 +140,18 @@ class Daemon:
         self.receiver = GcsReceiver(self.gcs, links.sysid, links.compid, commands, self.params, self.events,
                                     on_setpoint, lambda now, mode: self.tick.set_mode(now, mode, "SET_MODE"),
                                     lambda now: int(self.reporter.uptime(now) * 1e9), self._tap, log, clock)
+        rec = cfg.record  # the ULogs: the whole run, one per flight in the log directory, served over MAVLink
+        log_dir = rec.log_dir or str(default_log_dir(links.sysid))
+        self.ulog = (FlightLogs(rec.ulog, log_dir if rec.flight_logs else None, controller.n_rotors,
+                                controller.thrust_max, cfg.airframe.preset, rate_hz=rec.ulog_hz)
+                     if rec.ulog or rec.flight_logs else None)
+        self.logs = LogService(log_dir, lambda: self.ulog.active() if self.ulog is not None else None, self.gcs, log)
+        self.receiver.table.update(self.logs.table())
+        scheduler.pace(self.logs.pump)
         self.reporter = Reporter(cfg, self.tick.status(), controller.thrust_max, self.params, self.gcs, self.sim,
                                  scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
-                                  self.tick.counters, controller.counters), start)
+                                  self.tick.counters, controller.counters, self.logs.counters), start)
         self.recorder = StateRecorder(cfg.record.state_file, controller.n_rotors) if cfg.record.state_file else None
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
@@ -154,9 +168,9 @@ class Daemon:
         its own link id."""
         cfg = self.cfg
         links, safety = cfg.links, cfg.safety
-        return SimLink(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
-                       safety.max_rate, self.events, self._tap if self.tlog_path else None,
-                       self.gcs.signing_state, (cfg.signing.link_id + 2) % 256)
+        return make_sim_link(links.sim, links.sysid, links.compid, cfg.controller.lockstep, safety.quat_tolerance,
+                             safety.max_rate, self.events, self._tap if self.tlog_path else None,
+                             self.gcs.signing_state, (cfg.signing.link_id + 2) % 256, links.sim_rates)
 
     # ------------------------------------------------------------------ start-up and shutdown
     def load_key(self) -> None:
@@ -228,6 +242,9 @@ class Daemon:
         if self.recorder is not None:
             self.recorder.open()
             self.reporter.recorder = self.recorder
+        if self.ulog is not None:
+            self.ulog.open(self.params.live)
+            self.reporter.ulog = self.ulog
         self.faults.delay("startup-delay")
         self.telemetry = self.reporter.telemetry = self._open_telemetry()
         # Everything built so far lives as long as the daemon: out of the cyclic collector's sight, so that a
@@ -261,6 +278,8 @@ class Daemon:
             ("parameters", lambda: self.params.store.close() if self.params.store is not None else None),
             ("tlog", lambda: self.tlog.close() if self.tlog is not None else None),
             ("state record", lambda: self.recorder.close() if self.recorder is not None else None),
+            ("flight log", lambda: self.ulog.close() if self.ulog is not None else None),
+            ("log transfers", self.logs.close),
             ("links", lambda: (self.sim.close(), self.gcs.close(), self.notifier.close())),
             ("collector", gc.unfreeze),  # what open() froze may be collected again (in-process users)
         ]
@@ -283,6 +302,8 @@ class Daemon:
     def _publish_event(self, text: str, severity: Severity) -> None:
         """An event to the log, every GCS (STATUSTEXT) and the telemetry."""
         log(text, level_of(int(severity)))
+        if self.ulog is not None:
+            self.ulog.log(int(severity), text)
         if self.opened:
             now = self.clock()
             self.statustext_id += 1
@@ -384,6 +405,7 @@ class Daemon:
             # real time: housekeeping (streams: up to ~0.2 ms) right after a tick or with half a period to
             # spare, never just before a deadline (it would make that tick late)
             if now >= next_house and (clk is None or ticked or clk.next_deadline - now > 0.5 * clk.period):
+                self.sim.maintain(now)  # a tcp sim link (re)connects here
                 tick.check_state_age(now)
                 self._publish(now)
                 rep.side_outputs(now)

@@ -83,6 +83,9 @@ class SimLink:
         if self.link is not None:
             self.link.close()
 
+    def maintain(self, now: float) -> None:
+        """Housekeeping of the link (a UDP link has none; the TCP link of attctl.daemon.px4_link connects)."""
+
     # -- in ------------------------------------------------------------------------------------------------
 
     def _sender_ok(self, addr: tuple, now: float, state_timeout: float) -> bool | None:

@@ -27,7 +27,7 @@ from attctl.control.controller import AttitudeController, TickOutput
 from attctl.control.events import EventSink, InjectedFault, Notice, Result, Severity
 from attctl.control.sample import TickSample
 from attctl.control.setpoint import Setpoint
-from attctl.control.vehicle import RejectedState, VehicleState, classify_step
+from attctl.control.vehicle import RejectedState, VehicleState, classify_step, classify_variable_step
 from attctl.core.laws import AttitudeState
 from attctl.daemon.loop import FixedRateClock, LoopStats
 from attctl.params.table import LiveSettings
@@ -55,7 +55,10 @@ class Tick:
 
     def __init__(self, commander: Commander, controller: AttitudeController, sink: ControlsSink,
                  stats: LoopStats, source: SettingsSource, *, lockstep: bool, rate_hz: float,
-                 lockstep_state_timeout: float) -> None:
+                 lockstep_state_timeout: float, max_step_us: int | None = None) -> None:
+        """`max_step_us`: lockstep on the simulator's own step (PX4's simulator interface: one pass per
+        HIL_SENSOR, the control period measured from its time stamps, a step ≤ 0 or > max_step_us refused);
+        None: the step must be the control period (our SITL's UDP protocol)."""
         self.commander = commander
         self.controller = controller
         self.sink = sink
@@ -65,6 +68,7 @@ class Tick:
         self.period = 1.0 / rate_hz
         self.period_us = int(round(1e6 / rate_hz))
         self.lockstep_state_timeout = lockstep_state_timeout
+        self.max_step_us = max_step_us
         self.counters: Counter[str] = Counter()
         self.state: VehicleState | None = None
         self.setpoint: Setpoint | None = None
@@ -221,7 +225,8 @@ class Tick:
             return None
         prev_us, self.state = self.last_t_us, st
         self.last_t_us = st.t_us
-        kind = classify_step(prev_us, st.t_us, self.period_us)
+        kind = classify_step(prev_us, st.t_us, self.period_us) if self.max_step_us is None else \
+            self._variable_step(prev_us, st.t_us)  # None: the step must be our period; else the simulator's
         if kind == "restart":
             self.events.emit(now, "Sim time went backwards: vehicle restarted; references re-anchored",
                              Severity.NOTICE)
@@ -231,13 +236,9 @@ class Tick:
         elif kind == "repeat":
             self.counters["state_repeats"] += 1  # a resend: answer it again
         elif kind == "mismatch":
-            self.mismatch_run += 1
-            self.counters["step_mismatch"] += 1
-            if self.mismatch_run >= 3:
-                self._apply(self.commander.set_failsafe("sim_step_mismatch"))
-                assert prev_us is not None
-                self.events.emit(now, f"Sim step {st.t_us - prev_us} us != control period {self.period_us} us",
-                                 Severity.CRITICAL, key="mismatch", min_interval=5.0)
+            self._mismatch(now, st.t_us - (prev_us or 0))
+        elif kind == "refused":
+            return self._refused_step(st, now, st.t_us - (prev_us or 0))
         elif kind == "ok":
             self.mismatch_run = 0
             if self.commander.failsafe == "sim_step_mismatch":
@@ -248,6 +249,37 @@ class Tick:
         sample = self.step(now, st.t, st.t_us)
         self.stats.compute.add((time.perf_counter() - p0) * 1e6)
         return sample
+
+    def _mismatch(self, now: float, dt_us: int) -> None:
+        """A lockstep step that is not the control period: the `sim_step_mismatch` failsafe after three in a row."""
+        self.mismatch_run += 1
+        self.counters["step_mismatch"] += 1
+        if self.mismatch_run >= 3:
+            self._apply(self.commander.set_failsafe("sim_step_mismatch"))
+            self.events.emit(now, f"Sim step {dt_us} us != control period {self.period_us} us",
+                             Severity.CRITICAL, key="mismatch", min_interval=5.0)
+
+    def _variable_step(self, prev_us: int | None, t_us: int) -> str:
+        """classify_variable_step; a sane step becomes the control period and clears `sim_step_refused`."""
+        assert self.max_step_us is not None
+        kind = classify_variable_step(prev_us, t_us, self.max_step_us)
+        if kind == "ok":
+            assert prev_us is not None
+            self.period_us = t_us - prev_us
+            self.period = self.period_us * 1e-6
+            if self.commander.failsafe == "sim_step_refused":
+                self._apply(self.commander.set_failsafe(None))
+        return kind
+
+    def _refused_step(self, st: VehicleState, now: float, dt_us: int) -> TickSample:
+        """A lockstep state whose step (dt_us) is not sane: refused with a notice and the `sim_step_refused`
+        failsafe, answered idle stamped with its own time (as every refused state is); the next sane step
+        clears the failsafe."""
+        self.counters["step_refused"] += 1
+        self.events.emit(now, f"Sim step {dt_us} us refused (outside (0, {self.max_step_us}] us): answered idle",
+                         Severity.WARNING, key="step_refused", min_interval=1.0)
+        self._apply(self.commander.set_failsafe("sim_step_refused"))
+        return self._timed(now, st.t, st.t_us)
 
     def on_deadline(self, now: float, clock: FixedRateClock) -> TickSample:
         """Real time: the pass due at the clock's next deadline, started at `now` (monotonic s)."""

@@ -160,4 +160,7 @@ def _run(args: argparse.Namespace, cfg: AttctlConfig, out: Path, plots: bool) ->
         files += plot_flights(flights, out, cfg.airframe.rotor_speed_max)
     print(summary_table(doc))
     print("wrote " + ", ".join(str(f) for f in files) + f" (state records and logs in {out})")
+    ulogs = sorted(out.glob("flight_*.ulg"))
+    if ulogs:  # the flights' ULogs, beside their CSVs (docs/logs.md: Flight Review, PlotJuggler, Foxglove)
+        print("flight logs (ULog): " + ", ".join(str(f) for f in ulogs))
     return 0

@@ -133,6 +133,11 @@ def sitl_child(args: argparse.Namespace, law: str, sysid: int, out: Path) -> pro
     return procs.Child(f"attctl sitl (vehicle {sysid})", argv, out / "logs" / f"sitl_{_suffix(args, law, sysid)}.log")
 
 
+def ulog_path(record: Path) -> Path:
+    """The ULog beside state record `record`: state_<law>.csv → flight_<law>.ulg."""
+    return record.with_name("flight_" + record.stem.removeprefix("state_") + ".ulg")
+
+
 def daemon_child(args: argparse.Namespace, v: VehiclePair, out: Path, wall_limit: float) -> procs.Child:
     """`attctl run` of vehicle `v`, sending to its SITL's reported port and to sockets the demo holds."""
     keep = [procs.udp_socket()]  # the offboard link's target
@@ -158,6 +163,8 @@ def daemon_child(args: argparse.Namespace, v: VehiclePair, out: Path, wall_limit
         ("links.offboard", f"udpout:127.0.0.1:{procs.port_of(keep[0])}"),
         ("links.offboard_local_port", 0),
         ("record.state_file", v.record),
+        ("record.ulog", ulog_path(v.record)),  # the flight's ULog beside its CSV (docs/logs.md)
+        ("record.flight_logs", "false"),  # nothing in the user's log directory (as --no-params)
         *tele,
     ])
     argv += ["--no-params"]  # the demo never picks up (or changes) a user's tuned parameters

@@ -69,11 +69,17 @@ def test_lockstep_trajectory_matches_offline(tmp_path: Path, harness: Harness, l
         sitl.close()
 
 
-def _stream_setpoint(m, q, seconds: float, thrust: float = 0.5, type_mask: int = 0) -> None:
+def _stream_setpoint(m, q, seconds: float, thrust: float = 0.5, type_mask: int = 0,
+                     collect: list | None = None) -> None:
+    """SET_ATTITUDE_TARGET at 50 Hz for `seconds`, reading what comes meanwhile (into `collect` when given): the
+    daemon's ~350 messages/s would otherwise overflow the socket's buffer and drop the newest."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         m.mav.set_attitude_target_send(0, 1, 1, type_mask, q, 0.0, 0.0, 0.0, thrust)
         time.sleep(0.02)
+        for x in iter(lambda: m.recv_match(blocking=False), None):
+            if collect is not None:
+                collect.append(x)
 
 
 def _q_roll(phi: float) -> list[float]:
@@ -139,8 +145,9 @@ def test_gcs_session(tmp_path: Path, harness: Harness) -> None:
         _stream_setpoint(m, q, 2.5)
         while m.recv_match(blocking=False) is not None:  # forget the stream so far
             pass
-        _stream_setpoint(m, q, 1.2)
-        msgs = [x for x in iter(lambda: m.recv_match(blocking=False), None)]
+        msgs: list = []
+        _stream_setpoint(m, q, 1.2, collect=msgs)
+        msgs += [x for x in iter(lambda: m.recv_match(blocking=False), None)]
         att = [x for x in msgs if x.get_type() == "ATTITUDE"][-1]
         assert abs(att.roll - 0.3) < 0.02, att
         hbs = [x for x in msgs if x.get_type() == "HEARTBEAT"]
@@ -162,8 +169,9 @@ def test_gcs_session(tmp_path: Path, harness: Harness) -> None:
         _stream_setpoint(m, _q_roll(-0.2), 1.7)
         while m.recv_match(blocking=False) is not None:
             pass
-        _stream_setpoint(m, _q_roll(-0.2), 1.2)
-        msgs = [x for x in iter(lambda: m.recv_match(blocking=False), None)]
+        msgs = []
+        _stream_setpoint(m, _q_roll(-0.2), 1.2, collect=msgs)
+        msgs += [x for x in iter(lambda: m.recv_match(blocking=False), None)]
         assert any(main_mode(h) == (6, 0) for h in msgs if h.get_type() == "HEARTBEAT")
         att = [x for x in msgs if x.get_type() == "ATTITUDE"][-1]
         assert abs(att.roll + 0.2) < 0.03, att
@@ -437,7 +445,7 @@ def test_startup_errors_exit_2(tmp_path: Path) -> None:
     out = subprocess.run([PY, "-m", "attctl", "run", "--set", "controller.gain=3"], capture_output=True,
                          text=True, timeout=30, cwd=ROOT)
     assert out.returncode == 2 and "controller.gain" in out.stderr
-    out = subprocess.run([PY, "-m", "attctl", "run", "--set", "links.sim=tcp:1.2.3.4"], capture_output=True,
+    out = subprocess.run([PY, "-m", "attctl", "run", "--set", "links.sim=tcp:1.2.3.4:70000"], capture_output=True,
                          text=True, timeout=30, cwd=ROOT)
     assert out.returncode == 2 and "links" in out.stderr
 

@@ -140,14 +140,14 @@ def test_the_first_valid_sender_is_served_and_a_stranger_is_ignored_unread() -> 
     try:
         assert srv._receive(b"\xfd garbage", B) == []  # not valid: nobody becomes the client
         assert srv.client is None and srv.counters.malformed == 1
-        assert srv._receive(_controls(0, 0.5), A) == [(0, (0.5,) * 4, 128)]
+        assert srv._receive(_controls(0, 0.5), A) == [(0, (0.5,) * 4 + (0.0,) * 12, 128)]  # all 16 controls
         assert srv.client == A and srv.counters.clients == 1
         assert srv._receive(_controls(0, 1.0), B) == []  # while A is alive, B is counted and dropped
         assert srv._receive(MavCodec(255, 190).encode("heartbeat", MAV.MAV_TYPE_GCS, 0, 0, 0, 0), B) == []
         assert srv.client == A and srv.counters.foreign == 2 and srv.counters.actuator_in == 1
-        assert srv._actuators(_controls(0, 0.25), A) == [(0, (0.25,) * 4, 128)]  # the client's fast path
+        assert srv._actuators(_controls(0, 0.25), A) == [(0, (0.25,) * 4 + (0.0,) * 12, 128)]  # the client's fast path
         srv.client_seen -= srv.client_timeout + 0.01  # A has been silent for longer than sim.client_timeout
-        assert srv._receive(_controls(0, 1.0), B) == [(0, (1.0,) * 4, 128)]
+        assert srv._receive(_controls(0, 1.0), B) == [(0, (1.0,) * 4 + (0.0,) * 12, 128)]
         assert srv.client == B and srv.counters.clients == 2
         assert isinstance(srv.log, io.StringIO) and "silent for 3 s: replaced" in srv.log.getvalue()
     finally:

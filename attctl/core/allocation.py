@@ -104,6 +104,18 @@ def wrench_scalar(t1: float, t2: float, t3: float, t4: float, arm_length: float,
             (arm_length * (t2 - t4), arm_length * (t3 - t1), yaw_ratio * (t2 - t1 - t3 + t4)))
 
 
+def clean_demand(thrust: float, torque: Sequence[float], lim: float = DEMAND_LIMIT) -> Vec4:
+    """A scalar demand made safe: (thrust N in [0, lim], τx, τy, τz N·m in [−lim, lim]), non-finite values 0."""
+    isfinite = math.isfinite
+    th = float(thrust)
+    th = 0.0 if not isfinite(th) else (0.0 if th < 0.0 else (lim if th > lim else th))
+    ur, up, uy = float(torque[0]), float(torque[1]), float(torque[2])
+    ur = 0.0 if not isfinite(ur) else (-lim if ur < -lim else (lim if ur > lim else ur))
+    up = 0.0 if not isfinite(up) else (-lim if up < -lim else (lim if up > lim else up))
+    uy = 0.0 if not isfinite(uy) else (-lim if uy < -lim else (lim if uy > lim else uy))
+    return th, ur, up, uy
+
+
 @dataclass(frozen=True)
 class Allocation:
     """Result of one allocation.
@@ -276,14 +288,7 @@ class ScalarMixer:
 
     def allocate(self, thrust: float, torque: Sequence[float]) -> tuple[Vec4, float, Vec3, bool]:
         """Rotor speeds for collective thrust (N) and torques [u2, u3, u4] (N·m); see the class doc."""
-        lim = DEMAND_LIMIT
-        isfinite = math.isfinite
-        th = float(thrust)
-        th = 0.0 if not isfinite(th) else (0.0 if th < 0.0 else (lim if th > lim else th))
-        ur, up, uy = float(torque[0]), float(torque[1]), float(torque[2])
-        ur = 0.0 if not isfinite(ur) else (-lim if ur < -lim else (lim if ur > lim else ur))
-        up = 0.0 if not isfinite(up) else (-lim if up < -lim else (lim if up > lim else up))
-        uy = 0.0 if not isfinite(uy) else (-lim if uy < -lim else (lim if uy > lim else uy))
+        th, ur, up, uy = clean_demand(thrust, torque)
         span = self._span
         t_min, t_max = self.t_min, self.t_max
 

@@ -59,7 +59,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from attctl.core.allocation import DEMAND_LIMIT, Allocation
+from attctl.core.allocation import DEMAND_LIMIT, Allocation, clean_demand
 from attctl.core.geometry import FLT_EPSILON, Geometry
 
 Vec3 = tuple[float, float, float]
@@ -343,7 +343,31 @@ def build_params(geometry: Geometry, rotor_speed_min: float, rotor_speed_max: fl
     return header + flags + mix_flat + eff_flat
 
 
-class ScalarRotorAllocator:
+class _AllocatorSettings:
+    """What both forms report: the rotor count, PX4's MC_AIRMODE (0 disabled, 1 roll/pitch, 2 roll/pitch/yaw)
+    and the failed rotors (0-based)."""
+
+    _n: int
+    _airmode: int
+    _failed: tuple[int, ...]
+
+    @property
+    def n(self) -> int:
+        """Number of rotors."""
+        return self._n
+
+    @property
+    def airmode(self) -> int:
+        """PX4's MC_AIRMODE (0 disabled, 1 roll/pitch, 2 roll/pitch/yaw)."""
+        return self._airmode
+
+    @property
+    def failed(self) -> tuple[int, ...]:
+        """0-based indices of the failed rotors."""
+        return self._failed
+
+
+class ScalarRotorAllocator(_AllocatorSettings):
     """PX4 sequential desaturation for one vehicle on floats (the daemon's per-tick allocator).
 
     `allocate(thrust N, torque [τx, τy, τz] N·m)` returns (rotor speeds Ω_1..Ω_n rad/s, realised thrust N,
@@ -377,21 +401,6 @@ class ScalarRotorAllocator:
                    P[P_TORQUE_TOL], tuple(r + e for r, e in zip(self._rows, self._eff, strict=True)),
                    not self._failed)
 
-    @property
-    def n(self) -> int:
-        """Number of rotors."""
-        return self._n
-
-    @property
-    def airmode(self) -> int:
-        """PX4's MC_AIRMODE (0 disabled, 1 roll/pitch, 2 roll/pitch/yaw)."""
-        return self._airmode
-
-    @property
-    def failed(self) -> tuple[int, ...]:
-        """0-based indices of the failed rotors."""
-        return self._failed
-
     def params(self) -> np.ndarray:
         """P as a float64 array, for a compiled caller of `allocate_flat`."""
         return np.asarray(self._P, dtype=np.float64)
@@ -417,13 +426,7 @@ class ScalarRotorAllocator:
     def allocate(self, thrust: float, torque: Sequence[float]) -> tuple[tuple[float, ...], float, Vec3, bool]:
         """Rotor speeds (rad/s) for collective thrust (N) and torque [τx, τy, τz] (N·m, body FRD)."""
         lim, s_r, s_p, s_y, s_z, a_min, a_max, w_min, w_max, inv_w2, tol_t, tol_m, rows, healthy = self._k
-        isfinite = math.isfinite
-        th = float(thrust)
-        th = 0.0 if not isfinite(th) else (0.0 if th < 0.0 else (lim if th > lim else th))
-        ur, up, uy = float(torque[0]), float(torque[1]), float(torque[2])
-        ur = 0.0 if not isfinite(ur) else (-lim if ur < -lim else (lim if ur > lim else ur))
-        up = 0.0 if not isfinite(up) else (-lim if up < -lim else (lim if up > lim else up))
-        uy = 0.0 if not isfinite(uy) else (-lim if uy < -lim else (lim if uy > lim else uy))
+        th, ur, up, uy = clean_demand(thrust, torque, lim)
         if healthy:
             cr, cp, cy, cz = ur * s_r, up * s_p, uy * s_y, -th * s_z
             sqrt = math.sqrt
@@ -466,7 +469,7 @@ class ScalarRotorAllocator:
         return tuple(w * w * inv_w2 for w in w_speeds)
 
 
-class RotorAllocator:
+class RotorAllocator(_AllocatorSettings):
     """`ScalarRotorAllocator`'s algorithm vectorised with numpy (masks instead of branches).
 
     allocate(thrust (...) N, torque (..., 3) N·m) → `attctl.core.allocation.Allocation` with
@@ -489,21 +492,6 @@ class RotorAllocator:
         self._mix = np.asarray(P[m0:m0 + 4 * n]).reshape(n, 4)
         self._eff = np.asarray(P[e0:e0 + 4 * n]).reshape(n, 4)
         self._failed_mask = np.asarray(P[P_HEADER:P_HEADER + n]) > 0.5
-
-    @property
-    def n(self) -> int:
-        """Number of rotors."""
-        return self._n
-
-    @property
-    def airmode(self) -> int:
-        """PX4's MC_AIRMODE (0, 1, 2)."""
-        return self._airmode
-
-    @property
-    def failed(self) -> tuple[int, ...]:
-        """0-based indices of the failed rotors."""
-        return self._failed
 
     def with_failed(self, indices: Sequence[int]) -> RotorAllocator:
         """The same allocator with the rotors `indices` failed."""

@@ -61,7 +61,7 @@ reference:
 mode: HOLD
 safety:
   auto_arm: false
-  setpoint_timeout: 0.5
+  setpoint_timeout: 1.0
   state_timeout: 0.2
   lockstep_state_timeout: 1.0
   quat_tolerance: 0.05
@@ -91,6 +91,8 @@ streams:
   debug_vect: 50.0
   lyapunov: 5.0
   attitude_quaternion: 50.0
+  extended_sys_state: 1.0
+  system_time: 1.0
 mavlink:
   autopilot: px4
 signing:

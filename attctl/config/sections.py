@@ -192,7 +192,8 @@ class ReferenceConfig:
 @dataclass(frozen=True)
 class SafetyConfig:
     auto_arm: bool = field_(False, doc="arm at start-up (demos)")
-    setpoint_timeout: float = field_(0.5, lo=0.01, hi=60.0, doc="OFFBOARD setpoint loss → HOLD, s")
+    setpoint_timeout: float = field_(1.0, lo=0.01, hi=60.0,
+                                      doc="OFFBOARD setpoint loss → HOLD, s (PX4's COM_OF_LOSS_T, default 1 s)")
     state_timeout: float = field_(0.2, lo=0.005, hi=10.0, doc="vehicle state loss → failsafe, s (real time)")
     lockstep_state_timeout: float = field_(1.0, lo=0.05, hi=60.0,
                                            doc="lockstep: no state for this long (wall s) → failsafe; the "
@@ -278,6 +279,9 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("debug_vect", "DEBUG_VECT", 50.0, 1000.0, "ATC_SR_DEBUG"),
     StreamSpec("lyapunov", "NAMED_VALUE_FLOAT", 5.0, 50.0, "ATC_SR_LYAP"),
     StreamSpec("attitude_quaternion", "ATTITUDE_QUATERNION", 50.0, 1000.0, "ATC_SR_ATT_Q"),
+    # as PX4 streams them to a ground station (mavlink_main.cpp, MAVLINK_MODE_NORMAL / ONBOARD): 1 Hz
+    StreamSpec("extended_sys_state", "EXTENDED_SYS_STATE", 1.0, 50.0, "ATC_SR_EXT_STAT"),
+    StreamSpec("system_time", "SYSTEM_TIME", 1.0, 50.0, "ATC_SR_SYS_TIME"),
 )
 
 #: GCS stream rates in Hz (0 = off), one field per STREAMS entry; MAV_CMD_SET_MESSAGE_INTERVAL and the

@@ -68,6 +68,21 @@ class SystemState(IntEnum):
     CRITICAL = 5
 
 
+#: MAV_MODE_FLAG bits of HEARTBEAT.base_mode (the numbers are MAVLink's; control/ imports no MAVLink).
+FLAG_CUSTOM_MODE_ENABLED, FLAG_GUIDED_ENABLED, FLAG_AUTO_ENABLED = 1, 8, 4
+FLAG_STABILIZE_ENABLED, FLAG_SAFETY_ARMED = 16, 128
+#: PX4's `auto_mode_flags` (src/modules/mavlink/mavlink_messages.cpp, get_mavlink_navigation_mode): the flags it
+#: sets for NAVIGATION_STATE_OFFBOARD, AUTO_LOITER and AUTO_MISSION alike, so for each of our modes.
+AUTO_MODE_FLAGS = FLAG_AUTO_ENABLED | FLAG_STABILIZE_ENABLED | FLAG_GUIDED_ENABLED
+MODE_FLAGS = {"OFFBOARD": AUTO_MODE_FLAGS, "HOLD": AUTO_MODE_FLAGS, "TRAJECTORY": AUTO_MODE_FLAGS}
+
+
+def base_mode_of(mode: str, armed: bool) -> int:
+    """HEARTBEAT base_mode as PX4's get_mavlink_navigation_mode sets it: CUSTOM_MODE_ENABLED always, SAFETY_ARMED
+    while armed, and the mode's flags (AUTO | GUIDED | STABILIZE for OFFBOARD, AUTO.LOITER and AUTO.MISSION)."""
+    return FLAG_CUSTOM_MODE_ENABLED | MODE_FLAGS[mode] | (FLAG_SAFETY_ARMED if armed else 0)
+
+
 def custom_mode_of(mode: str) -> int:
     """HEARTBEAT custom_mode of one of our modes (PX4 layout)."""
     main, sub = MODES[mode]
@@ -97,6 +112,14 @@ def px4_mode_name(main: int, sub: int) -> str:
     if main == 4:
         return f"AUTO.{PX4_AUTO_SUB.get(sub, sub)}"
     return name
+
+
+def custom_mode_name(custom_mode: int) -> str:
+    """PX4's name of a SET_MODE custom_mode (PX4 layout: 'POSCTL', 'AUTO.RTL'), or, below 256, the ArduCopter
+    number it is read as ('ArduCopter 7')."""
+    if custom_mode < 256:
+        return f"ArduCopter {custom_mode}"
+    return px4_mode_name((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
 
 
 class Decision(NamedTuple):
@@ -172,8 +195,11 @@ class Commander:
         force-arm (param2 = 21196). It is named in the notices, but it overrides none of our refusals: they
         are not pre-flight checks but what the loop needs to fly at all (fresh vehicle state, no failsafe)."""
         if arm and refusal:
-            text = f"Arming refused{' (force-arm does not override this)' if forced else ''}: {refusal}"
-            return Decision(Result.TEMPORARILY_REJECTED, (Notice(text, Severity.WARNING, "arm_refused", 1.0),))
+            text = f"{'Force-arm' if forced else 'Arming'} refused: {refusal}"
+            log = (f"arming refused: {refusal}; force-arm (param2 21196) does not override this: attctl's refusals "
+                   "are not pre-flight checks but what the loop needs to fly",) if forced else ()
+            return Decision(Result.TEMPORARILY_REJECTED, (Notice(text, Severity.WARNING, "arm_refused", 1.0),),
+                            log=log)
         if arm == self.armed:
             return NO_CHANGE
         self.armed = arm
@@ -191,8 +217,9 @@ class Commander:
             if self.setpoint_lost and not self.auto_resume:
                 self.setpoint_lost = False
                 self._update()
-                return Decision(Result.ACCEPTED, (Notice(f"Mode {mode} ({why}): setpoint-loss failsafe cleared"),),
-                                status_changed=True)
+                return Decision(Result.ACCEPTED, (Notice(f"Mode {mode} ({why}): failsafe cleared"),),
+                                status_changed=True, log=(f"mode {mode} requested again ({why}): the setpoint-loss "
+                                                          "failsafe is cleared, the operator has taken over",))
             return NO_CHANGE
         if mode == "OFFBOARD" and not setpoint_fresh:
             return Decision(Result.TEMPORARILY_REJECTED,
@@ -231,17 +258,19 @@ class Commander:
         if lost and not self.setpoint_lost:
             self.setpoint_lost = True
             if self.auto_resume:
-                text = "Offboard setpoints lost: holding level attitude until they resume"
+                text = "Offboard lost: level HOLD until they resume"
+                why = "holding level attitude until they resume (safety.offboard_auto_resume)"
             else:  # PX4: the failsafe replaces the mode; OFFBOARD must be requested again
                 self.mode = "HOLD"
                 self.mode_entry_t = t
-                text = "Offboard setpoints lost: mode HOLD, request OFFBOARD again to resume"
+                text = "Offboard lost: HOLD; request OFFBOARD again"
+                why = "mode HOLD; OFFBOARD must be requested again to resume"
             self._update()
             last = "none" if setpoint_t is None else f"{setpoint_t:.4f}"
             return Decision(notices=(Notice(text, Severity.WARNING),),
                             reset_reference=True, status_changed=True,
                             log=(f"setpoint loss detected at t={t:.4f} s (last setpoint t={last} s, "
-                                 f"timeout {timeout:g} s)",))
+                                 f"timeout {timeout:g} s): {why}",))
         if not lost and self.setpoint_lost:
             self.setpoint_lost = False
             self._update()
@@ -256,7 +285,7 @@ class Commander:
         prev = self.failsafe
         self.failsafe = reason
         if reason is None:
-            return Decision(notices=(Notice(f"Failsafe cleared ({prev}): vehicle state OK", Severity.NOTICE),),
+            return Decision(notices=(Notice(f"Failsafe cleared ({prev}): state OK", Severity.NOTICE),),
                             reset_reference=True, status_changed=True)
         return Decision(notices=(Notice(f"FAILSAFE {reason}: rotors idle", Severity.CRITICAL),),
                         status_changed=True)

@@ -12,17 +12,19 @@ the tick.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from collections.abc import Iterable
 from typing import Any
 
 from attctl.config.schema import to_dict
 from attctl.config.sections import AttctlConfig
-from attctl.control.commander import Status, custom_mode_of
+from attctl.control.commander import Status, base_mode_of, custom_mode_of
 from attctl.control.sample import TickSample, idle_sample, state_doc
 from attctl.daemon.loop import LoopStats
 from attctl.daemon.recorder import StateRecorder
 from attctl.daemon.sim_link import SimLink
+from attctl.gcs import modes
 from attctl.gcs.links import GcsLinks, Peer
 from attctl.gcs.params import ParamService
 from attctl.gcs.streams import Snapshot, StreamClock, StreamScheduler, build
@@ -61,6 +63,7 @@ class Reporter:
         thrust."""
         self.cfg = cfg
         self.status = status
+        self.modes_sent = (status.mode, status.requested_mode)  # the modes the latest CURRENT_MODE broadcast told
         n_rotors = cfg.airframe.geometry().n
         self.last: TickSample = idle_sample(0.0, params.live.law, status, n_rotors)
         self.mav_type = mio.vehicle_type(n_rotors)  # HEARTBEAT.type: QUADROTOR, HEXAROTOR, ...
@@ -113,8 +116,10 @@ class Reporter:
 
     def heartbeat_args(self) -> tuple[int, int, int, int, int]:
         st = self.status
-        base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if st.armed else 0)
-        return (self.mav_type, self.autopilot, base, custom_mode_of(st.mode), st.system_state)
+        """HEARTBEAT's (type, autopilot, base_mode, custom_mode, system_status): base_mode and custom_mode of the
+        mode flown, as PX4 (attctl.control.commander.base_mode_of)."""
+        return (self.mav_type, self.autopilot, base_mode_of(st.mode, st.armed), custom_mode_of(st.mode),
+                st.system_state)
 
     def config_doc(self) -> dict:
         """The config queryable's reply: the active configuration (file paths and secrets redacted:
@@ -158,7 +163,8 @@ class Reporter:
         return Snapshot(self.uptime(now), self.heartbeat_args(), last.attitude, last.rates, out.ref,
                         out.thrust / self.thrust_max, out.controls, out.torque_cmd, out.torque,
                         healthy=self.status.failsafe is None and has_state, prearm_ok=self._prearm_ok(now),
-                        load_permille=load, errors=errors, lyapunov=out.lyapunov)
+                        load_permille=load, errors=errors, lyapunov=out.lyapunov,
+                        time_unix_usec=int(time.time() * 1e6), current_mode=modes.current_mode(self.status))
 
     # -- sending ------------------------------------------------------------------------------------------------
 
@@ -173,6 +179,9 @@ class Reporter:
         if self.telemetry is not None:
             self.telemetry.publish_status(self.status_doc(now))
         self.gcs.broadcast(now, "heartbeat", *self.heartbeat_args())
+        if (status.mode, status.requested_mode) != self.modes_sent:  # standard modes: CURRENT_MODE on change
+            self.modes_sent = (status.mode, status.requested_mode)
+            self.gcs.broadcast(now, "current_mode", *modes.current_mode(status))
 
     def stream_time(self, now: float) -> float:
         """The stream clock at monotonic `now`: the time the GCS stream schedule runs on."""

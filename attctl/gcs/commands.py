@@ -21,7 +21,8 @@ a few a second in all, as PX4's commander's printRejectMode). As PX4's mavlink_r
   the stream's ATC_SR_* parameter as its link now reports it.
 - GET_MESSAGE_INTERVAL → MESSAGE_INTERVAL (µs; −1 stopped, 0 not available) of the requester's link.
 - REQUEST_MESSAGE: a stream message, AUTOPILOT_VERSION, PROTOCOL_VERSION or MESSAGE_INTERVAL
-  (param2 = the message id); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES.
+  (param2 = the message id); AVAILABLE_MODES (param2 0 = all our modes, else the mode's index 1…3; another
+  index DENIED) and CURRENT_MODE (attctl.gcs.modes); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES.
 """
 
 from __future__ import annotations
@@ -30,11 +31,11 @@ import math
 from collections.abc import Callable
 from typing import Protocol
 
-from attctl.control.commander import decode_mode_numbers, px4_mode_name
+from attctl.control.commander import MODES, decode_mode_numbers, px4_mode_name
 from attctl.control.events import EventSink, Result
-from attctl.gcs import services
+from attctl.gcs import modes, services
 from attctl.gcs.links import GcsLink, Peer
-from attctl.gcs.notices import NoticeGate
+from attctl.gcs.notices import NoticeGate, fit
 from attctl.gcs.params import STREAM_PARAM, ParamService
 from attctl.gcs.streams import STREAM_BY_ID, STREAM_SPEC, StreamScheduler
 from attctl.mavlink import codec as mio
@@ -42,6 +43,7 @@ from attctl.mavlink import codec as mio
 MAV = mio.MAV
 FORCE_ARM_MAGIC = 21196
 MESSAGE_INTERVAL_ID = MAV.MAVLINK_MSG_ID_MESSAGE_INTERVAL
+AVAILABLE_MODES_ID, CURRENT_MODE_ID = mio.AvailableModesMessage.id, mio.CurrentModeMessage.id
 
 
 class VehiclePort(Protocol):
@@ -50,6 +52,29 @@ class VehiclePort(Protocol):
     def arm(self, now: float, arm: bool, forced: bool = False) -> Result: ...
 
     def set_mode(self, now: float, mode: str, why: str) -> Result: ...
+
+
+#: What we fly, as a refusal names it.
+OUR_MODES = "/".join(MODES)
+
+
+def mode_refusal(name: str) -> str:
+    """The STATUSTEXT refusing PX4 mode `name` (e.g. 'POSCTL', 'AUTO.RTL'): the mode in words and what we fly, in
+    one STATUSTEXT; for the longest PX4 names only the mode (the list goes to the log: `mode_refusal_detail`)."""
+    return fit(f"Mode {name} unsupported: {OUR_MODES}", f"{name} unsupported: {OUR_MODES}",
+               f"Mode {name} unsupported")
+
+
+def mode_refusal_detail(name: str) -> str:
+    """The log line for a refused PX4 mode."""
+    return f"mode {name} refused (MAV_RESULT_UNSUPPORTED): attctl flies {', '.join(MODES)} only"
+
+
+def refuse_mode(gate: NoticeGate, events: EventSink, now: float, name: str) -> None:
+    """Say that PX4 mode `name` is not ours (rate-limited per requested mode): one STATUSTEXT, and a log line with
+    our modes only when the STATUSTEXT had no room for them (one log line per refusal either way)."""
+    text = mode_refusal(name)
+    gate.emit(events, now, "mode", name, text, detail=None if OUR_MODES in text else mode_refusal_detail(name))
 
 
 def _int(v: float) -> int:
@@ -105,16 +130,18 @@ class CommandHandler:
 
     def _set_mode(self, now: float, peer: Peer, p: list[float]) -> Result:
         if not (all(math.isfinite(v) for v in p[:3]) and int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: custom mode flag or numbers invalid")
+            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: bad flag or numbers",
+                           detail="DO_SET_MODE refused: param1 needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and "
+                                  "param1-3 must be finite")
             return Result.DENIED
         main, sub = _int(p[1]), _int(p[2])
         if not (0 <= main <= 255 and 0 <= sub <= 255 and p[1] == main and p[2] == sub):
-            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: mode numbers must be integers 0…255")
+            self.gate.emit(self.events, now, "mode", "bad", "DO_SET_MODE refused: modes are integers 0-255")
             return Result.DENIED
         mode = decode_mode_numbers(main, sub)
         if mode is None:
-            self.gate.emit(self.events, now, "mode", f"{main}/{sub}",
-                           f"Mode {px4_mode_name(main, sub)} not supported: OFFBOARD, HOLD, TRAJECTORY")
+            name = px4_mode_name(main, sub)
+            refuse_mode(self.gate, self.events, now, name)
             return Result.UNSUPPORTED
         return self.vehicle.set_mode(now, mode, "command")
 
@@ -167,6 +194,20 @@ class CommandHandler:
             return self._autopilot_capabilities(now, peer, p, MAV.MAV_CMD_REQUEST_MESSAGE)
         if mid == mio.PROTOCOL_VERSION_ID:
             return self._protocol_version(now, peer, p, MAV.MAV_CMD_REQUEST_MESSAGE)
+        if mid == AVAILABLE_MODES_ID:  # param2: 0 = every mode, else the mode's index (1-based)
+            index = _int(p[1])
+            wanted = range(1, len(modes.MODE_LIST) + 1) if index == 0 else (index,)
+            replies = [modes.available_modes(i) for i in wanted]
+            if any(r is None for r in replies):
+                return Result.DENIED  # an index we do not have
+            self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
+            for args in replies:
+                peer.reply(now, "available_modes", *args)
+            return None
+        if mid == CURRENT_MODE_ID:
+            self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
+            self.send_stream(now, "current_mode", peer)
+            return None
         if mid == MESSAGE_INTERVAL_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
             asked = _int(p[1])

@@ -30,12 +30,12 @@ from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
-from attctl.control.commander import decode_custom_mode
+from attctl.control.commander import custom_mode_name, decode_custom_mode
 from attctl.control.events import EventSink, Severity
 from attctl.gcs import services
-from attctl.gcs.commands import CommandHandler
+from attctl.gcs.commands import CommandHandler, refuse_mode
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
-from attctl.gcs.notices import NoticeGate
+from attctl.gcs.notices import NoticeGate, fit
 from attctl.gcs.params import ParamService
 from attctl.mavlink import codec as mio
 
@@ -227,7 +227,8 @@ class GcsReceiver:
             self.counters["bad_signature_refused"] += 1
             self.counters[f"signature_{link.codec.signature_reason(m)}"] += 1
         if mt in PROTECTED:
-            self.gate.emit(self.events, now, "sign", sig, f"Refused {sig} {mt} (signing on)")
+            text = fit(f"Refused {sig} {mt} (signing on)", f"Refused {sig} {mt}")
+            self.gate.emit(self.events, now, "sign", sig, text)
         return True
 
     def dispatch(self, now: float, link: GcsLink, m: mio.MAVLinkMessage, addr: tuple) -> None:
@@ -283,7 +284,7 @@ class GcsReceiver:
             return
         mode = decode_custom_mode(m.custom_mode)
         if mode is None:
-            self.gate.emit(self.events, now, "mode", str(m.custom_mode),
-                           f"SET_MODE {m.custom_mode} not supported: OFFBOARD, HOLD, TRAJECTORY")
+            name = custom_mode_name(m.custom_mode)
+            refuse_mode(self.gate, self.events, now, name)
         else:
             self.on_set_mode(now, mode)

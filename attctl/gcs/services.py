@@ -10,12 +10,16 @@ mission manager counterparts, reduced to what attctl offers).
 - Missions: MISSION_REQUEST_LIST is answered with a count of 0; an upload (MISSION_COUNT) or
   MISSION_CLEAR_ALL with MISSION_ACK MAV_MISSION_UNSUPPORTED for that mission type, so ground stations
   stop at once instead of retrying until they time out.
-- AUTOPILOT_VERSION: capabilities (MAVLink 2, float parameters encoded C-cast, SET_ATTITUDE_TARGET,
-  COMMAND_INT); PROTOCOL_VERSION: MAVLink 2 (200), from 1 (100).
+- AUTOPILOT_VERSION: capabilities (MAVLink 2, float parameters encoded C-cast — every PARAM_VALUE is
+  MAV_PARAM_TYPE_REAL32 sent as its float —, SET_ATTITUDE_TARGET, COMMAND_INT: what we do, no FTP, no missions);
+  flight_sw_version the PX4 release whose MAVLink behaviour attctl follows (`PX4_RELEASE`), middleware_sw_version
+  attctl's own version, both as major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL.
+  PROTOCOL_VERSION: MAVLink 2 (200), from 1 (100).
 """
 
 from __future__ import annotations
 
+from attctl import __version__
 from attctl.gcs.links import Peer
 from attctl.mavlink import codec as mio
 
@@ -26,7 +30,27 @@ FTP_ERR_UNKNOWN_COMMAND = 7
 CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-FLIGHT_SW_VERSION = 0x00010000
+#: FIRMWARE_VERSION_TYPE_OFFICIAL, the low byte of a version (PX4's `version_tag_to_number`).
+FIRMWARE_VERSION_TYPE_OFFICIAL = 0xFF
+#: The PX4 release whose MAVLink behaviour attctl follows (modes, flags, streams, COM_OF_LOSS_T).
+PX4_RELEASE = (1, 15, 4)
+
+
+def encode_version(major: int, minor: int, patch: int) -> int:
+    """A version as AUTOPILOT_VERSION carries it: major << 24 | minor << 16 | patch << 8 | type (official),
+    as QGC's PX4FirmwarePlugin::_handleAutopilotVersion decodes it."""
+    return (major << 24) | (minor << 16) | (patch << 8) | FIRMWARE_VERSION_TYPE_OFFICIAL
+
+
+def _own_version() -> tuple[int, int, int]:
+    parts = [int(p) if p.isdigit() else 0 for p in __version__.split(".")[:3]] + [0, 0, 0]
+    return parts[0], parts[1], parts[2]
+
+
+#: flight_sw_version: PX4_RELEASE (QGC warns below PX4 1.4.1 and reads the version from here);
+#: middleware_sw_version: attctl's own version.
+FLIGHT_SW_VERSION = encode_version(*PX4_RELEASE)
+MIDDLEWARE_SW_VERSION = encode_version(*_own_version())
 PROTOCOL_VERSION = (200, 100, 200)  # version, min_version, max_version (MAVLink 2, from MAVLink 1)
 
 
@@ -80,8 +104,8 @@ def on_mission_unsupported(now: float, peer: Peer, mission_type: int) -> None:
 
 
 def send_autopilot_version(now: float, peer: Peer, sysid: int) -> None:
-    peer.reply(now, "autopilot_version", CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, bytes(8), bytes(8), bytes(8),
-               0, 0, sysid)
+    peer.reply(now, "autopilot_version", CAPABILITIES, FLIGHT_SW_VERSION, MIDDLEWARE_SW_VERSION, 0, 0, bytes(8),
+               bytes(8), bytes(8), 0, 0, sysid)
 
 
 def send_protocol_version(now: float, peer: Peer) -> None:

@@ -68,6 +68,8 @@ class Snapshot:
     load_permille: int
     errors: int
     lyapunov: LyapunovSample | None = None
+    time_unix_usec: int = 0  # the wall clock (µs since 1970), SYSTEM_TIME's time_unix_usec; 0 = unknown
+    current_mode: tuple[int, int, int] = (0, 0, 0)  # CURRENT_MODE's (standard, custom, intended custom) mode
 
     @property
     def time_boot_ms(self) -> int:
@@ -146,6 +148,34 @@ def _lyapunov(s: Snapshot) -> list[Message]:
              (b"LYAP_IN", bits))]
 
 
+#: Collective thrust (fraction of the maximum) at or below which an armed vehicle counts as on the ground: PX4's
+#: MPC_THR_MIN default (0.12), the idle thrust its multicopter land detector calls "low throttle".
+LANDED_THRUST = 0.12
+
+
+def landed_state(armed: bool, thrust_norm: float) -> int:
+    """MAV_LANDED_STATE of a vehicle without a land detector (no altitude, no vertical speed): disarmed → ON_GROUND
+    (PX4's land detector reports landed whenever disarmed); armed with at most LANDED_THRUST → ON_GROUND (idle
+    thrust cannot lift it); armed with more → IN_AIR."""
+    if not armed or thrust_norm <= LANDED_THRUST:
+        return int(MAV.MAV_LANDED_STATE_ON_GROUND)
+    return int(MAV.MAV_LANDED_STATE_IN_AIR)
+
+
+def _extended_sys_state(s: Snapshot) -> list[Message]:
+    """EXTENDED_SYS_STATE as PX4's streams/EXTENDED_SYS_STATE.hpp sends it for a vehicle that is not a VTOL:
+    vtol_state MAV_VTOL_STATE_UNDEFINED (PX4 sets MC/FW/transition only when `is_vtol`), landed_state as
+    `landed_state`."""
+    armed = bool(s.heartbeat[2] & MAV.MAV_MODE_FLAG_SAFETY_ARMED)
+    return [("extended_sys_state", (int(MAV.MAV_VTOL_STATE_UNDEFINED), landed_state(armed, s.thrust_norm)))]
+
+
+def _system_time(s: Snapshot) -> list[Message]:
+    """SYSTEM_TIME (PX4's streams/SYSTEM_TIME.hpp): the wall clock in µs since 1970 and time_boot_ms on the clock
+    every other time_boot_ms counts (sim time in lockstep)."""
+    return [("system_time", (int(s.time_unix_usec), s.time_boot_ms))]
+
+
 BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "heartbeat": _heartbeat,
     "sys_status": _sys_status,
@@ -156,6 +186,8 @@ BUILDERS: dict[str, Callable[[Snapshot], list[Message]]] = {
     "actuator_output_status": _actuator_output_status,
     "debug_vect": _debug_vect,
     "lyapunov": _lyapunov,
+    "extended_sys_state": _extended_sys_state,
+    "system_time": _system_time,
 }
 assert set(BUILDERS) == {sp.name for sp in STREAMS}, "every stream of attctl.config.sections.STREAMS needs a builder"
 
@@ -164,9 +196,18 @@ STREAM_BY_ID = {getattr(MAV, f"MAVLINK_MSG_ID_{sp.message}"): sp.name for sp in 
 STREAM_SPEC = {sp.name: sp for sp in STREAMS}
 
 
+def _current_mode(s: Snapshot) -> list[Message]:
+    return [("current_mode", s.current_mode)]
+
+
+#: Messages built from a snapshot that are not streams: sent on request (MAV_CMD_REQUEST_MESSAGE) and on change.
+ON_REQUEST: dict[str, Callable[[Snapshot], list[Message]]] = {"current_mode": _current_mode}
+
+
 def build(name: str, snap: Snapshot) -> list[Message]:
-    """The message(s) of stream `name` for this snapshot."""
-    return BUILDERS[name](snap)
+    """The message(s) of stream `name` (or of an ON_REQUEST message) for this snapshot."""
+    fn = BUILDERS.get(name) or ON_REQUEST[name]
+    return fn(snap)
 
 
 #: Phase offset between consecutive streams (s): streams whose periods are multiples of one another

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+from pymavlink.dialects.v20 import development as _development
 
 from attctl.mavlink.signing import IFLAG_SIGNED, SIGNATURE_LEN, SigningState
 
@@ -116,7 +117,28 @@ class SetAttitudeTargetMessage(_SAT):
             force_mavlink1=force_mavlink1)
 
 
+#: The standard-modes messages (mavlink.io services/standard_modes; common.xml since 2024), which this pymavlink's
+#: common dialect lacks and its development dialect defines as common.xml does (same fields, CRC extra 134 / 193):
+#: AVAILABLE_MODES (435), CURRENT_MODE (436), AVAILABLE_MODES_MONITOR (437).
+AvailableModesMessage = _development.MAVLink_available_modes_message
+CurrentModeMessage = _development.MAVLink_current_mode_message
+AvailableModesMonitorMessage = _development.MAVLink_available_modes_monitor_message
+STANDARD_MODES_MESSAGES = {"available_modes": AvailableModesMessage, "current_mode": CurrentModeMessage,
+                           "available_modes_monitor": AvailableModesMonitorMessage}
+
+
+def _register_standard_modes() -> None:
+    for name, cls in STANDARD_MODES_MESSAGES.items():
+        mavlink.mavlink_map[cls.id] = cls
+        setattr(mavlink, f"MAVLink_{name}_message", cls)
+        setattr(mavlink, f"MAVLINK_MSG_ID_{name.upper()}", cls.id)
+        setattr(mavlink.MAVLink, f"{name}_encode", lambda self, *a, _cls=cls: _cls(*a))
+    for const in ("MAV_MODE_PROPERTY_ADVANCED", "MAV_MODE_PROPERTY_NOT_USER_SELECTABLE"):
+        setattr(mavlink, const, getattr(_development, const))
+
+
 def _register_dialect_additions() -> None:
+    _register_standard_modes()
     mavlink.mavlink_map[PROTOCOL_VERSION_ID] = ProtocolVersionMessage
     mavlink.mavlink_map[mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET] = SetAttitudeTargetMessage
     mavlink.MAVLink.protocol_version_encode = lambda self, *a: ProtocolVersionMessage(*a)

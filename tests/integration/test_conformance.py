@@ -173,25 +173,24 @@ def test_broadcast_commands_and_force_arm(bare) -> None:
     av = recv(m, "AUTOPILOT_VERSION", 3)
     assert av is not None and av.capabilities & common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST  # finding 18
     m.mav.command_long_send(1, 1, ARM, 0, 1, 21196, 0, 0, 0, 0, 0)
-    ack, said = _ack_and_text(m, ARM, "force-arm does not override")
+    ack, said = _ack_and_text(m, ARM, "Force-arm refused: no vehicle state")
     assert ack is not None and ack.result == common.MAV_RESULT_TEMPORARILY_REJECTED and said
-    assert d.wait_for("Arming refused (force-arm does not override this): no vehicle state", 5)
+    assert d.wait_for("force-arm (param2 21196) does not override this", 5)  # issue 27: the why in the log
 
 
-def test_long_statustext_is_chunked(bare) -> None:
-    """Finding 15: a STATUSTEXT longer than 50 bytes arrives in chunks with one id and chunk_seq 0, 1, …"""
-    _, m, _ = bare
+def test_refusal_fits_one_statustext(bare) -> None:
+    """Finding 15, issue 27: the SET_MODE refusal (once two chunks) now fits one STATUSTEXT (id 0) and names the
+    mode in words; chunking stays for a rarer longer text (tests/unit/gcs/test_gcs_messages.py)."""
+    d, m, _ = bare
     _drain(m)
-    m.mav.set_mode_send(1, 1, 99)
-    parts = []
-    end = time.monotonic() + 3
-    while time.monotonic() < end and not (parts and len(parts[-1].text) < 50):
-        st = recv(m, "STATUSTEXT", max(0.05, end - time.monotonic()), lambda s: s.id != 0)
-        if st is not None:
-            parts.append(st)
-    assert len(parts) == 2, parts
-    assert parts[0].id == parts[1].id != 0 and [p.chunk_seq for p in parts] == [0, 1]
-    assert "".join(p.text for p in parts) == "SET_MODE 99 not supported: OFFBOARD, HOLD, TRAJECTORY"
+    m.mav.set_mode_send(1, 1, 3 << 16)  # PX4 POSCTL
+    st = recv(m, "STATUSTEXT", 3, lambda s: "POSCTL" in s.text)
+    assert st is not None and st.id == 0 and st.text == "Mode POSCTL unsupported: OFFBOARD/HOLD/TRAJECTORY", st
+    m.mav.set_mode_send(1, 1, 99)  # an ArduCopter number we do not fly
+    st = recv(m, "STATUSTEXT", 3, lambda s: "ArduCopter 99" in s.text)
+    assert st is not None and st.id == 0 and st.text == "Mode ArduCopter 99 unsupported", st
+    assert d.wait_for("mode ArduCopter 99 refused (MAV_RESULT_UNSUPPORTED): attctl flies OFFBOARD, HOLD, "
+                      "TRAJECTORY only", 5)
 
 
 def test_mission_upload_and_clear_answered_unsupported(bare) -> None:
@@ -382,7 +381,7 @@ def test_px4_modes_not_ours_refused_and_repeated_mode_changes_nothing(flying) ->
     d, m, state = flying
     for main, name in ((3, "POSCTL"), (5, "ACRO"), (4, "AUTO.0")):
         m.mav.command_long_send(1, 1, SET_MODE, 0, 1, main, 0, 0, 0, 0, 0)
-        ack, said = _ack_and_text(m, SET_MODE, f"Mode {name} not supported")
+        ack, said = _ack_and_text(m, SET_MODE, f"Mode {name} unsupported")
         assert ack is not None and ack.result == common.MAV_RESULT_UNSUPPORTED, (main, ack)
         assert said, name
     assert recv(m, "HEARTBEAT", 3, lambda h: main_mode(h) == HOLD) is not None

@@ -49,6 +49,8 @@ def test_ulog_fields_equal_the_state_record(tmp_path: Path, harness: Harness) ->
     try:
         assert m.wait_heartbeat(timeout=10)
         assert wait_sim_time(state, 0.5, 30)
+        while m.recv_match(blocking=False) is not None:  # the streams since start: a full socket buffer drops
+            pass  # the newest datagrams, the reply among them
         m.mav.param_set_send(1, 1, b"ATC_K1", 2.5, 9)
         assert recv(m, "PARAM_VALUE", 5, lambda x: x.param_id == "ATC_K1" and x.param_value == 2.5)
         assert sitl.wait(60) == 0, sitl.text()[-1000:]

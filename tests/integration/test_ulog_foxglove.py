@@ -74,7 +74,7 @@ def test_foxglove_reads_the_demo_log_as_pyulog_does(tmp_path: Path, reader: Path
     for name, rows in fox["topics"].items():
         data = ours[name].data
         assert len(rows) == len(data["timestamp"]), name
-        for field, value in rows[0].items():
+        for field in rows[0]:
             got = np.array([r[field] for r in rows], dtype=float)
             if got.ndim == 2:  # arrays: pyulog names them field[i]
                 want = np.stack([data[f"{field}[{i}]"] for i in range(got.shape[1])], axis=1).astype(float)

@@ -97,6 +97,7 @@ def test_offboard_needs_setpoints_and_setpoint_loss_replaces_the_mode_with_hold(
     assert "request OFFBOARD again" in d.notices[0].text
     assert c.system_state(True) is SystemState.CRITICAL
     assert "setpoint loss detected at t=1.6000 s (last setpoint t=1.0000 s, timeout 0.5 s)" in d.log[0]
+    assert all(len(n.text.encode()) <= 50 for n in d.notices)
     assert c.check_setpoint(1.7, setpoint_t=1.65, timeout=0.5) == c.check_setpoint(1.7, 1.65, 0.5)
     assert c.mode == "HOLD" and c.effective_mode == "HOLD"  # no resume by itself
     d = c.request_mode("OFFBOARD", 1.8, "command", setpoint_fresh=True)
@@ -140,7 +141,8 @@ def test_force_arm_is_named_but_overrides_no_refusal() -> None:
     """Finding 12: force-arm (param2 = 21196) is told apart; our refusals are what the loop needs to fly."""
     c = Commander("HOLD")
     d = c.arm(True, "command", refusal="no vehicle state", forced=True)
-    assert d.result is Result.TEMPORARILY_REJECTED and "force-arm does not override" in d.notices[0].text
+    assert d.result is Result.TEMPORARILY_REJECTED and d.notices[0].text == "Force-arm refused: no vehicle state"
+    assert "force-arm (param2 21196) does not override" in d.log[0]  # the explanation: the daemon's log
     d = c.arm(True, "command", forced=True)
     assert c.armed and d.notices[0].text == "Armed by force (command)"
 

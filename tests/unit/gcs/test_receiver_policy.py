@@ -136,8 +136,10 @@ def test_notices_and_log_lines_are_rate_limited() -> None:
         assert sum(t.startswith("ATC_K1 = ") for t in texts) == 1
         assert sum(t.startswith("parameter ATC_K1 set") for t in s.logs) == 1
         assert sum("out of range" in t for t in texts) == 1
-        assert sum(t.startswith("Mode ") and "not supported" in t for t in texts) <= 3
-        assert sum(t.startswith("SET_MODE ") for t in texts) <= 3
+        # DO_SET_MODE and SET_MODE refusals: one category, one key per requested mode (issue 27)
+        assert sum("unsupported" in t and "ArduCopter" not in t for t in texts) <= 3
+        assert sum("ArduCopter" in t for t in texts) <= 3  # SET_MODE's refusals name the mode too
+        assert all(len(t.encode()) <= 50 for t in texts), texts
         assert s.params.counters["param_refused"] == 100  # every refusal still counted
     finally:
         s.close()

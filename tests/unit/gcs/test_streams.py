@@ -7,7 +7,8 @@ from attctl.gcs.streams import STREAMS_PER_CALL, StreamScheduler
 
 #: configs/default.yaml's stream rates (Hz)
 RATES = {"heartbeat": 1.0, "sys_status": 1.0, "attitude": 50.0, "attitude_target": 50.0, "servo_output_raw": 10.0,
-         "actuator_output_status": 10.0, "debug_vect": 50.0, "lyapunov": 5.0, "attitude_quaternion": 50.0}
+         "actuator_output_status": 10.0, "debug_vect": 50.0, "lyapunov": 5.0, "attitude_quaternion": 50.0,
+         "extended_sys_state": 1.0, "system_time": 1.0}
 
 
 def test_rates_are_the_defaults() -> None:

@@ -211,7 +211,8 @@ class Tick:
         """A state from the vehicle. Real time: a valid one is kept for the next deadline (None returned).
         Lockstep: its time step is checked and a pass runs on it; a refused one raises the `state_rejected`
         failsafe and is answered with idle rotors stamped with its own time, so the vehicle keeps stepping;
-        the next valid state clears the failsafe."""
+        the next valid state clears the failsafe. A resent state (its stamp again) gets the same answer again
+        and no pass (None)."""
         if isinstance(st, RejectedState):
             if not self.lockstep:
                 return None
@@ -233,8 +234,10 @@ class Tick:
             self.t_last = None
             self.commander.restart_mode(st.t)
             self.controller.reset(st.angles, st.rates)
-        elif kind == "repeat":
-            self.counters["state_repeats"] += 1  # a resend: answer it again
+        elif kind == "repeat":  # a resend (the vehicle lost our answer): the same answer again, no second pass,
+            self.counters["state_repeats"] += 1  # so a record does not depend on when resends happen
+            self.sink.send_controls(now, st.t_us, self.out.controls, self.commander.armed)
+            return None
         elif kind == "mismatch":
             self._mismatch(now, st.t_us - (prev_us or 0))
         elif kind == "refused":

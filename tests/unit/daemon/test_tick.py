@@ -107,12 +107,16 @@ def test_lockstep_every_state_gets_exactly_one_command_through_every_failsafe() 
 
 
 def test_a_repeated_state_is_answered_again_once() -> None:
+    """A resend gets the same answer again and no second pass: no sample (no second record row), the law and
+    the tick counter untouched — so a lockstep record does not depend on when the vehicle resent."""
     tick, sink = _tick()
     tick.on_state(_state(0, 1.0), 1.0)
-    tick.on_state(_state(1, 1.001), 1.001)
-    tick.on_state(_state(1, 1.002), 1.002)  # a resend of the same stamp
+    assert tick.on_state(_state(1, 1.001), 1.001) is not None
+    ticks, seq = tick.stats.ticks, tick.seq
+    assert tick.on_state(_state(1, 1.002), 1.002) is None  # a resend of the same stamp
     assert [t for t, _, _ in sink.sent] == [0, 1000, 1000]
-    assert tick.counters["state_repeats"] == 1
+    assert sink.sent[2][1:] == sink.sent[1][1:]  # the same controls and arming
+    assert tick.counters["state_repeats"] == 1 and (tick.stats.ticks, tick.seq) == (ticks, seq)
 
 
 def test_after_refused_states_arming_works_again_without_a_restart() -> None:

@@ -8,8 +8,9 @@
   `sim.client_timeout` wall seconds (a live daemon answers every state and sends a
   HEARTBEAT each second), or at once when its socket is closed (the kernel's ICMP port
   unreachable for its address, read from the socket's error queue, IP_RECVERR): a
-  restarted daemon is served again without restarting the SITL. Each change of client is
-  logged.
+  restarted daemon is served again without restarting the SITL. What the client sent before
+  its socket closed is read first (the error queue is read only once no datagram waits): a
+  dying daemon's last words, rotors to zero, are obeyed. Each change of client is logged.
 - Signing (`signing.key_file`, as the daemon's): only a validly signed, fresh HEARTBEAT or
   HIL_ACTUATOR_CONTROLS counts, for becoming the client as for flying: unsigned ones are
   refused (`unsigned_refused`), wrongly signed, replayed or stale ones too
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import errno
 import math
+import select
 import socket
 import struct
 import sys
@@ -105,6 +107,8 @@ class ClientLatch:
         self.client_timeout = cfg.sim.client_timeout
         self._foreign_logged = -math.inf
         self.recverr = self._enable_recverr()
+        self._waiting = select.poll()
+        self._waiting.register(sock, select.POLLIN)
 
     def _enable_recverr(self) -> bool:
         """Ask the kernel (Linux) to queue ICMP errors on our socket, so that a client whose socket closed
@@ -120,8 +124,12 @@ class ClientLatch:
 
     def read_errors(self) -> None:
         """Drain the socket's error queue (bounded); a 'port unreachable' for the client's address means its
-        socket is closed: it is released, and the next valid sender is served at once."""
+        socket is closed: it is released, and the next valid sender is served at once. Nothing is read while
+        a datagram waits: everything the client sent reached our queue before its socket closed (and so before
+        the error), so it is read first, and the caller comes back here once the queue is empty."""
         if not self.recverr:
+            return
+        if any(ev & select.POLLIN for _, ev in self._waiting.poll(0)):
             return
         for _ in range(64):
             try:

@@ -232,12 +232,13 @@ class SitlServer:
 
     def _spin_for_answer(self, poll_now: Any, window: float) -> bool:
         """Busy-poll the socket up to `window` s (monotonic); True when a datagram is waiting. An error
-        reported instead (ICMP, IP_RECVERR) is read (`ClientLatch.read_errors`) and the spin goes on."""
+        reported with no datagram waiting (ICMP, IP_RECVERR) is read (`ClientLatch.read_errors`) and the spin
+        goes on."""
         end = time.monotonic() + window
         ready = poll_now(0)
         while time.monotonic() < end:
             if ready:
-                if not ready[0][1] & select.POLLERR:
+                if ready[0][1] & select.POLLIN:
                     return True
                 self.latch.read_errors()
             os.sched_yield()  # the daemon may be waiting for this CPU on a busy machine

@@ -90,7 +90,8 @@ class Vehicle:
         self.omega_r_const = float(af.residual_rotor_speed)
         # Rotors and their wrench (the airframe's geometry, attctl.core.geometry: PX4's effectiveness per unit
         # a_i = (Ω_i/Ω_max)², so rotor i gives thrust ct_i·a_i along its axis).
-        self.geometry = af.geometry()
+        model = af.model()
+        self.geometry = model.rotors
         self.n = n = self.geometry.n
         self.w_min, self.w_max = float(af.rotor_speed_min), float(af.rotor_speed_max)
         E = self.geometry.effectiveness()
@@ -101,7 +102,7 @@ class Vehicle:
         self._spin = self.geometry.spin
         # eq. (4) as printed for its own layout (paper_plus): the same arithmetic as the paper's reproduction
         self._eq4 = (float(af.thrust_coeff), float(af.arm_length), float(af.yaw_ratio)) \
-            if af.model().is_paper_plus else None
+            if model.is_paper_plus else None
         self.lag = ScalarRotorLag(cfg.rotor.time_constant, self.dt)
         self.speed = [float(ini.rotor_speed)] * n
         self.target = [0.0] * n

@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def _usr1(signum: int, _frame: Any) -> None:
         if holder["server"] is not None:
-            holder["server"]._usr1 = True
+            holder["server"].house.request_counters()
 
     old = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, _stop), (signal.SIGTERM, _stop),
                                                 (signal.SIGUSR1, _usr1))}

@@ -48,6 +48,7 @@ from attctl.mavlink.udp import Endpoint, UdpLink
 from sitl.admission import ClientLatch, SigningPolicy
 from sitl.config import SitlConfig
 from sitl.counters import SitlCounters
+from sitl.housekeeping import Housekeeping
 from sitl.traffic import Intake, Outbox
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
@@ -104,11 +105,9 @@ class SitlServer:
         self.intake = Intake(cfg, self.wire, self.latch, policy, self.counters, self._on_new_client)
         self.stop = False
         self.exit_code = 0
-        self._usr1 = False
         self.truth.start_telemetry(lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
         self.speed = cfg.sim.speed_factor
-        self._hb_period = 1.0 / cfg.sim.heartbeat_hz if cfg.sim.heartbeat_hz > 0 else math.inf
-        self._status_period = cfg.sim.status_period if cfg.sim.status_period > 0 else math.inf
+        self.house = Housekeeping(cfg, lambda: self.outbox.heartbeat(), self.status)
         self._end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
         self.outbox.build_state()
 
@@ -180,16 +179,7 @@ class SitlServer:
     def _housekeeping(self, now: float) -> float:
         """Heartbeat, status line, SIGUSR1; returns the next wall time it is due."""
         self.latch.read_errors()  # also what a poll that reported only an error left behind
-        if now >= self._next_hb:
-            self.outbox.heartbeat()
-            self._next_hb = now + self._hb_period
-        if now >= self._next_status:
-            self.status()
-            self._next_status = now + self._status_period
-        if self._usr1:
-            self._usr1 = False
-            self.status("sitl: counters")
-        return min(self._next_hb, self._next_status)
+        return self.house.run(now)
 
     # -- main loops -------------------------------------------------------------------
     def run(self) -> int:
@@ -206,9 +196,7 @@ class SitlServer:
                                                     "mode": cfg.mode, "zenoh_listen": zenoh_listen,
                                                     "signing": self.signing is not None}) + "\n")
         self.log.flush()
-        now = time.monotonic()
-        self._next_hb = now
-        self._next_status = now + self._status_period
+        self.house.start(time.monotonic())
         self._last_sent = -math.inf
         try:
             if cfg.mode == "lockstep":
@@ -264,7 +252,7 @@ class SitlServer:
         latch = self.latch
         actuators = self.intake.actuators
         # Wake up at least every `tick` s to resend, heartbeat and check signals.
-        tick = min(resend / 2.0, 0.05, self._hb_period / 2.0)
+        tick = min(resend / 2.0, 0.05, self.house.hb_period / 2.0)
         sock.settimeout(None)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
                         struct.pack("ll", int(tick), int((tick - int(tick)) * 1e6) or 1))
@@ -275,7 +263,7 @@ class SitlServer:
         spin_hit = True  # the last answer came while spinning: keep spinning for the next one
         while not self.stop:
             now = monotonic()
-            if now >= next_house or self._usr1:
+            if now >= next_house or self.house.counters_wanted:
                 next_house = self._housekeeping(now)
             if latch.client is not None and now - self._last_sent >= resend:
                 if self._last_sent > -math.inf:
@@ -336,7 +324,7 @@ class SitlServer:
         poll.register(sock, select.POLLIN)
         while not self.stop:
             now = time.monotonic()
-            if now >= next_house or self._usr1:
+            if now >= next_house or self.house.counters_wanted:
                 next_house = self._housekeeping(now)
             if self._drain_commands():
                 last_cmd, timed_out = now, False

@@ -342,3 +342,13 @@ class LateTcpListener:
 
     def __exit__(self, *_exc: object) -> None:
         self.close()
+
+
+def crc32part_reference(data: bytes, crc: int) -> int:
+    """PX4's `crc32part` (NuttX) / QGC's `QGC::crc32` written bit by bit, independent of attctl's: the reflected
+    CRC-32 polynomial 0xEDB88320, no initial or final inversion."""
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
+    return crc

@@ -22,7 +22,9 @@ a few a second in all, as PX4's commander's printRejectMode). As PX4's mavlink_r
 - GET_MESSAGE_INTERVAL → MESSAGE_INTERVAL (µs; −1 stopped, 0 not available) of the requester's link.
 - REQUEST_MESSAGE: a stream message, AUTOPILOT_VERSION, PROTOCOL_VERSION or MESSAGE_INTERVAL
   (param2 = the message id); AVAILABLE_MODES (param2 0 = all our modes, else the mode's index 1…3; another
-  index DENIED) and CURRENT_MODE (attctl.gcs.modes); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES.
+  index DENIED) and CURRENT_MODE (attctl.gcs.modes); REQUEST_PROTOCOL_VERSION and REQUEST_AUTOPILOT_CAPABILITIES;
+  COMPONENT_METADATA (397): the MAVLink FTP URI and CRC32 of general.json (attctl.gcs.metadata), as PX4's
+  streams/COMPONENT_METADATA.hpp answers it and MAVSDK's / QGC's component-metadata clients ask for it.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from typing import Protocol
 
 from attctl.control.commander import MODES, decode_mode_numbers, px4_mode_name
 from attctl.control.events import EventSink, Result
-from attctl.gcs import modes, services
+from attctl.gcs import metadata, modes, services
 from attctl.gcs.links import GcsLink, Peer
 from attctl.gcs.notices import NoticeGate, fit
 from attctl.gcs.params import STREAM_PARAM, ParamService
@@ -99,6 +101,8 @@ class CommandHandler:
         self.events = events
         self.gate = NoticeGate()
         self.sysid = sysid
+        #: ms since the daemon's start at monotonic `now` (COMPONENT_METADATA.time_boot_ms); the receiver sets it.
+        self.uptime_ms: Callable[[float], int] = lambda now: 0
         self.table: dict[int, Callable[[float, Peer, list[float]], Result | None]] = {
             MAV.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             MAV.MAV_CMD_DO_SET_MODE: self._set_mode,
@@ -207,6 +211,11 @@ class CommandHandler:
         if mid == CURRENT_MODE_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
             self.send_stream(now, "current_mode", peer)
+            return None
+        if mid == mio.COMPONENT_METADATA_ID:
+            self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)
+            md = metadata.served()
+            peer.reply(now, "component_metadata", self.uptime_ms(now) % 2**32, md.general_crc, md.general_uri.encode())
             return None
         if mid == MESSAGE_INTERVAL_ID:
             self.ack(now, peer, MAV.MAV_CMD_REQUEST_MESSAGE, Result.ACCEPTED)

@@ -175,10 +175,13 @@ class ParamQueue:
         self.announce: dict[str, tuple | None] = {}
 
     def request_list(self, addr: tuple) -> None:
+        """A list for `addr`: PX4's `_HASH_CHECK` first (position −1), then every parameter; a request while
+        its list is under way restarts it without the hash (as PX4: "a restart should skip the hash check")."""
+        start = -1 if addr not in self.lists else 0
         self.lists.pop(addr, None)
         if len(self.lists) >= self.max_lists:
             del self.lists[next(iter(self.lists))]
-        self.lists[addr] = 0
+        self.lists[addr] = start
 
     def mark(self, name: str, skip: tuple | None = None) -> None:
         """Announce `name`, except to `skip` (the requester, just answered) unless another mark wants it too."""

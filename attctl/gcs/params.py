@@ -32,7 +32,9 @@ parameter whose value changed is announced to all ground stations.
 
 from __future__ import annotations
 
+import struct
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import replace
@@ -55,6 +57,31 @@ PARAMS_PER_CALL = 4
 PARAM_VALUE_BYTES = 37 + 13
 #: The parameter file is written at most once per this many seconds (a flood of writes costs two a second).
 PERSIST_INTERVAL = 0.5
+
+
+#: PX4's cache-check pseudo-parameter: the first PARAM_VALUE of a list (index −1, MAV_PARAM_TYPE_UINT32).
+HASH_PARAM = "_HASH_CHECK"
+#: The list position of the hash (ParamOut.lists values; 0.. are PARAMS' indices).
+HASH_POSITION = -1
+
+
+def crc32_part(data: bytes, crc: int) -> int:
+    """PX4's `crc32part` (NuttX) and QGC's `QGC::crc32`: the CRC-32 polynomial with neither the initial nor the
+    final inversion zlib applies, so crc32_part(a + b, c) == crc32_part(b, crc32_part(a, c))."""
+    return zlib.crc32(data, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+
+
+def hash_check(values: Mapping[str, float]) -> int:
+    """`_HASH_CHECK` of the parameter set {name: value}: the CRC (crc32_part, from 0) over every name's bytes and
+    its float32 value's 4 bytes (little-endian), names in sorted order. PX4's `param_hash_check`
+    (src/lib/parameters/parameters.cpp) walks its table, which is sorted by name; QGC's
+    `ParameterManager::_tryCacheHashLoad` walks its cache, a QMap (sorted by name), the same way: when the two
+    agree QGC loads its cache instead of waiting for the whole list."""
+    crc = 0
+    for name in sorted(values):
+        crc = crc32_part(name.encode(), crc)
+        crc = crc32_part(struct.pack("<f", values[name]), crc)
+    return crc
 
 
 def param_name(raw: bytes | str) -> str:
@@ -142,6 +169,11 @@ class ParamService:
         return (name.encode(), self.value_on(link, name), MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS),
                 PARAM_INDEX[name])
 
+    def hash_args(self, link: GcsLink | None) -> tuple:
+        """PARAM_VALUE `_HASH_CHECK` (param_value_uint32) of the values as `link` reports them."""
+        values = {p.name: self.value_on(link, p.name) for p in PARAMS}
+        return (HASH_PARAM.encode(), hash_check(values), MAV.MAV_PARAM_TYPE_UINT32, len(PARAMS), 0xFFFF)
+
     def reply_value(self, now: float, peer: Peer, name: str) -> None:
         """PARAM_VALUE of `name` (as the requester's link reports it) to the requester alone."""
         peer.reply(now, "param_value", *self._value_args(peer.link, name))
@@ -157,6 +189,9 @@ class ParamService:
 
     def on_request_read(self, now: float, peer: Peer, param_id: bytes | str, param_index: int) -> None:
         name = param_name(param_id)
+        if param_index < 0 and name == HASH_PARAM:  # PX4 answers this too (older QGCs ask for it)
+            peer.reply(now, "param_value_uint32", *self.hash_args(peer.link))
+            return
         if param_index >= 0:
             name = PARAMS[param_index].name if param_index < len(PARAMS) else ""
         if name in PARAM_INDEX:
@@ -169,6 +204,9 @@ class ParamService:
 
     def on_set(self, now: float, peer: Peer, param_id: bytes | str, value: float) -> None:
         name = param_name(param_id)
+        if name == HASH_PARAM:  # QGC: "my cache matches your hash, stop the list" (PX4: no answer either)
+            peer.link.param_out.lists.pop(peer.addr, None)
+            return
         stream = _PARAM_STREAM.get(name)
         if stream is not None and not peer.admitted:
             self.counters["param_refused"] += 1
@@ -237,7 +275,10 @@ class ParamService:
         if not lk.trusts(addr, now):  # the requester has gone: forget its list
             lists.pop(addr, None)
             return True
-        lk.send(now, "param_value", *self._value_args(lk, PARAMS[i].name), addr=addr)
+        if i == HASH_POSITION:
+            lk.send(now, "param_value_uint32", *self.hash_args(lk), addr=addr)
+        else:
+            lk.send(now, "param_value", *self._value_args(lk, PARAMS[i].name), addr=addr)
         return True
 
     # -- storage ---------------------------------------------------------------------------------------

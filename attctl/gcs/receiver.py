@@ -13,7 +13,8 @@ the sender's system/component; target component 0 or ours is accepted; the param
 mavlink_parameters.cpp requires.
 
 Peers (attctl.gcs.links): a HEARTBEAT of a ground station or an onboard app (MAV_TYPE_GCS,
-MAV_TYPE_ONBOARD_CONTROLLER) from another system admits its sender as a peer of the link while
+MAV_TYPE_ONBOARD_CONTROLLER) from another system, or of an onboard app of ours (another component of our
+system, as mavros is by default) admits its sender as a peer of the link while
 there is a place (signed, with signing on); any accepted message of a peer keeps it live. Every
 datagram from a stranger earns it reply credit (twice its size); a ground station's HEARTBEAT that
 found no place is answered with one HEARTBEAT (signed, with signing on), so that it still sees the vehicle.
@@ -32,7 +33,7 @@ from typing import Any
 
 from attctl.control.commander import custom_mode_name, decode_custom_mode
 from attctl.control.events import EventSink, Severity
-from attctl.gcs import services
+from attctl.gcs import ftp, metadata, services
 from attctl.gcs.commands import CommandHandler, refuse_mode
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
 from attctl.gcs.notices import NoticeGate, fit
@@ -119,7 +120,9 @@ class GcsReceiver:
         self.backlog: deque[tuple[GcsLink, bytes, tuple]] = deque()
         self.stranger_backlog: deque[tuple[GcsLink, bytes, tuple]] = deque()
         commands.scheduler.pace(lambda now: self.work(now, self.clock() + WORK_SLICE_S))
+        commands.uptime_ms = lambda now: self.time_ns(now) // 1_000_000
         self.heard: dict[str, float] = {}
+        self.ftp = ftp.FtpServer(metadata.served().files)  # the read-only component-metadata files
         # message type → (handler, needs target_system/target_component to be us)
         self.table: dict[str, tuple[Handler, bool]] = {
             "HEARTBEAT": (self._heartbeat, False),
@@ -245,7 +248,7 @@ class GcsReceiver:
         if self.tap is not None:
             self.tap(bytes(m.get_msgbuf()))
         if authentic:
-            if mt == "HEARTBEAT" and m.type in ADMITTING_TYPES and m.get_srcSystem() != self.sysid:
+            if mt == "HEARTBEAT" and self._admitting(m):
                 link.admit(addr, now)
             else:
                 link.refresh(addr, now)
@@ -260,13 +263,23 @@ class GcsReceiver:
             return
         handler(now, Peer(link, addr, m.get_srcSystem(), m.get_srcComponent(), link.trusts(addr, now)), m)
 
+    def _admitting(self, m: mio.MAVLinkMessage) -> bool:
+        """A HEARTBEAT that admits its sender: a ground station or onboard app of another system, or an onboard
+        app of ours (another component of our system: mavros speaks as system 1, component 240 by default, as
+        an onboard computer of the PX4 vehicle it serves); never our own component (an echo of ours)."""
+        if m.type not in ADMITTING_TYPES:
+            return False
+        if m.get_srcSystem() != self.sysid:
+            return True
+        return m.type == mio.MAV.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcComponent() != self.compid
+
     def _heartbeat(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
         """Link liveness (`heard`: a peer's or the remote's). A ground station that found no place is
         answered with one HEARTBEAT (with signing on, only a signed one); a vehicle's HEARTBEAT never is (two
         daemons answering each other would never stop)."""
         if peer.admitted:
             self.heard[peer.link.name] = now
-        elif (self.links.last_heartbeat is not None and m.type in ADMITTING_TYPES and peer.system != self.sysid
+        elif (self.links.last_heartbeat is not None and self._admitting(m)
               and (not self.links.signing or peer.link.codec.is_signed(m))):
             peer.reply(now, "heartbeat", *self.links.last_heartbeat)
 
@@ -275,7 +288,8 @@ class GcsReceiver:
         self.commands.handle(now, peer, int(m.command), p)
 
     def _ftp(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:
-        if not services.on_ftp(now, peer, m.target_system, m.target_component, m.payload, self.sysid, self.compid):
+        if not services.on_ftp(now, peer, m.target_system, m.target_component, m.payload, self.sysid, self.compid,
+                               self.ftp):
             self.counters["wrong_target"] += 1
 
     def _set_mode(self, now: float, peer: Peer, m: mio.MAVLinkMessage) -> None:

@@ -2,16 +2,17 @@
 mission manager counterparts, reduced to what attctl offers).
 
 - FTP (PX4's mavlink_ftp.cpp checks, the mavlink.io FTP protocol): a request for another system or
-  component is ignored; opcode 0 (None) is ACKed; ACK/NAK frames (opcode ≥ 128) are responses and never
-  answered; every other request gets a NAK (UnknownCommand), so ground stations fall back to the
-  parameter protocol at once instead of waiting for a timeout (attctl has no file system to offer).
+  component is ignored; the rest goes to the read-only server of the component-metadata files
+  (attctl.gcs.ftp: opcode 0 ACKed, ACK/NAK frames never answered, reads of general.json / parameter.json,
+  every write refused).
 - TIMESYNC: a request (tc1 = 0) is answered with our time in ns on the clock that time_boot_ms and
   time_usec count (the daemon's start), as PX4 answers on its boot clock.
 - Missions: MISSION_REQUEST_LIST is answered with a count of 0; an upload (MISSION_COUNT) or
   MISSION_CLEAR_ALL with MISSION_ACK MAV_MISSION_UNSUPPORTED for that mission type, so ground stations
   stop at once instead of retrying until they time out.
 - AUTOPILOT_VERSION: capabilities (MAVLink 2, float parameters encoded C-cast — every PARAM_VALUE is
-  MAV_PARAM_TYPE_REAL32 sent as its float —, SET_ATTITUDE_TARGET, COMMAND_INT: what we do, no FTP, no missions);
+  MAV_PARAM_TYPE_REAL32 sent as its float —, SET_ATTITUDE_TARGET, COMMAND_INT, FTP (the read-only metadata
+  server): what we do, no missions);
   flight_sw_version the PX4 release whose MAVLink behaviour attctl follows (`PX4_RELEASE`), middleware_sw_version
   attctl's own version, both as major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL.
   PROTOCOL_VERSION: MAVLink 2 (200), from 1 (100).
@@ -20,16 +21,17 @@ mission manager counterparts, reduced to what attctl offers).
 from __future__ import annotations
 
 from attctl import __version__
+from attctl.gcs import ftp
 from attctl.gcs.links import Peer
 from attctl.mavlink import codec as mio
 
 MAV = mio.MAV
 
-FTP_ACK, FTP_NAK = 128, 129
-FTP_ERR_UNKNOWN_COMMAND = 7
+FTP_ACK, FTP_NAK = ftp.ACK, ftp.NAK
 CAPABILITIES = (MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MAV.MAV_PROTOCOL_CAPABILITY_FTP)
 #: FIRMWARE_VERSION_TYPE_OFFICIAL, the low byte of a version (PX4's `version_tag_to_number`).
 FIRMWARE_VERSION_TYPE_OFFICIAL = 0xFF
 #: The PX4 release whose MAVLink behaviour attctl follows (modes, flags, streams, COM_OF_LOSS_T).
@@ -54,38 +56,12 @@ MIDDLEWARE_SW_VERSION = encode_version(*_own_version())
 PROTOCOL_VERSION = (200, 100, 200)  # version, min_version, max_version (MAVLink 2, from MAVLink 1)
 
 
-def ftp_reply(payload: bytes, opcode: int, error: int | None = None) -> bytes:
-    """The 251-byte FTP reply to request `payload`: seq + 1, same session, req_opcode = the request's opcode;
-    `opcode` ACK (no data) or NAK (one error byte)."""
-    pl = bytes(payload)
-    seq = int.from_bytes(pl[0:2], "little") if len(pl) >= 2 else 0
-    out = bytearray(251)
-    out[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
-    out[2] = pl[2] if len(pl) > 2 else 0  # session
-    out[3] = opcode
-    out[5] = pl[3] if len(pl) > 3 else 0  # the request's opcode
-    if error is not None:
-        out[4] = 1  # size of the data: one error byte
-        out[12] = error
-    return bytes(out)
-
-
-def ftp_nak(payload: bytes) -> bytes:
-    """The NAK (UnknownCommand) answering request `payload`."""
-    return ftp_reply(payload, FTP_NAK, FTP_ERR_UNKNOWN_COMMAND)
-
-
 def on_ftp(now: float, peer: Peer, target_system: int, target_component: int, payload: bytes,
-           sysid: int, compid: int) -> bool:
-    """Answer one FILE_TRANSFER_PROTOCOL frame; False when it was not for us (ignored)."""
+           sysid: int, compid: int, server: ftp.FtpServer) -> bool:
+    """Answer one FILE_TRANSFER_PROTOCOL frame with `server`; False when it was not for us (ignored)."""
     if target_system not in (0, sysid) or target_component not in (0, compid):
         return False
-    pl = bytes(payload)
-    opcode = pl[3] if len(pl) > 3 else 0
-    if opcode >= FTP_ACK:  # a response (ACK/NAK): never answered
-        return True
-    reply = ftp_reply(pl, FTP_ACK) if opcode == 0 else ftp_nak(pl)
-    peer.reply(now, "file_transfer_protocol", 0, peer.system, peer.component, reply)
+    server.handle(now, peer, bytes(payload))
     return True
 
 

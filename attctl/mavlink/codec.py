@@ -117,6 +117,26 @@ class SetAttitudeTargetMessage(_SAT):
             force_mavlink1=force_mavlink1)
 
 
+_PV = mavlink.MAVLink_param_value_message
+
+
+class ParamValueUint32Message(_PV):
+    """PARAM_VALUE (22) whose value is the 4 bytes of a uint32 (MAV_PARAM_TYPE_UINT32, byte-wise as PX4's
+    `memcpy`), not a float: PX4's `_HASH_CHECK`. A float field would quiet a hash whose bytes are a signalling NaN."""
+
+    def __init__(self, param_id: bytes, value_u32: int, param_type: int, param_count: int, param_index: int) -> None:
+        super().__init__(param_id, 0.0, param_type, param_count, param_index)
+        self.value_u32 = int(value_u32) & 0xFFFFFFFF
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, _PARAM_VALUE_U32.pack(
+            self.value_u32, self.param_count, self.param_index, self._param_id_raw, self.param_type),
+            force_mavlink1=force_mavlink1)
+
+
+_PARAM_VALUE_U32 = struct.Struct("<IHH16sB")
+
+
 #: The standard-modes messages (mavlink.io services/standard_modes; common.xml since 2024), which this pymavlink's
 #: common dialect lacks and its development dialect defines as common.xml does (same fields, CRC extra 134 / 193):
 #: AVAILABLE_MODES (435), CURRENT_MODE (436), AVAILABLE_MODES_MONITOR (437).
@@ -137,11 +157,58 @@ def _register_standard_modes() -> None:
         setattr(mavlink, const, getattr(_development, const))
 
 
+#: COMPONENT_METADATA (397; mavlink.io services/component_information), which this pymavlink's dialects lack:
+#: the MAVLink FTP URI and CRC32 of the component's general metadata file (common.xml; CRC extra 182).
+COMPONENT_METADATA_ID = 397
+
+
+class ComponentMetadataMessage(mavlink.MAVLink_message):
+    """COMPONENT_METADATA (397): time_boot_ms (uint32, ms), file_crc (uint32), uri (char[100])."""
+
+    id = COMPONENT_METADATA_ID
+    msgname = "COMPONENT_METADATA"
+    fieldnames = ["time_boot_ms", "file_crc", "uri"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint32_t", "uint32_t", "char"]
+    fielddisplays_by_name: dict[str, str] = {}
+    fieldenums_by_name: dict[str, str] = {}
+    fieldunits_by_name: dict[str, str] = {"time_boot_ms": "ms"}
+    native_format = bytearray(b"<IIc")
+    orders = [0, 1, 2]
+    lengths = [1, 1, 1]
+    array_lengths = [0, 0, 100]
+    crc_extra = 182
+    unpacker = struct.Struct("<II100s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_boot_ms: int, file_crc: int, uri: bytes) -> None:
+        mavlink.MAVLink_message.__init__(self, self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field, self._instance_offset = None, -1
+        self.time_boot_ms, self.file_crc = time_boot_ms, file_crc
+        self._uri_raw = bytes(uri)
+        self.uri = self._uri_raw.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.file_crc, self._uri_raw),
+                          force_mavlink1=force_mavlink1)
+
+
+def _register_component_metadata() -> None:
+    mavlink.mavlink_map[COMPONENT_METADATA_ID] = ComponentMetadataMessage
+    mavlink.MAVLINK_MSG_ID_COMPONENT_METADATA = COMPONENT_METADATA_ID
+    mavlink.MAVLink_component_metadata_message = ComponentMetadataMessage
+    mavlink.MAVLink.component_metadata_encode = lambda self, *a: ComponentMetadataMessage(*a)
+
+
 def _register_dialect_additions() -> None:
     _register_standard_modes()
+    _register_component_metadata()
     mavlink.mavlink_map[PROTOCOL_VERSION_ID] = ProtocolVersionMessage
     mavlink.mavlink_map[mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET] = SetAttitudeTargetMessage
     mavlink.MAVLink.protocol_version_encode = lambda self, *a: ProtocolVersionMessage(*a)
+    mavlink.MAVLink.param_value_uint32_encode = lambda self, *a: ParamValueUint32Message(*a)
     mavlink.MAVLink.set_attitude_target_encode = lambda self, *a, **k: SetAttitudeTargetMessage(*a, **k)
     mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION = PROTOCOL_VERSION_ID
 

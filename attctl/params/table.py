@@ -17,7 +17,8 @@ from attctl.config.sections import STREAMS, AttctlConfig
 from attctl.core.geometry import MAX_ROTORS, Geometry
 from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.reference import FilterParams
-from attctl.core.registry import LAW_IDS, LAW_NAMES
+from attctl.core.registry import LAW_IDS, LAW_LABELS, LAW_NAMES
+from attctl.params.px4_compat import COMPAT_DOCS, compat_params
 
 
 class ParamError(ValueError):
@@ -47,6 +48,10 @@ class LiveSettings:
     state_timeout: float
     airmode: int = 0
     failed_mask: int = 0  # bit i: rotor i+1 (output order) left out of the allocation
+    ahrs_gain: float = 0.5  # the attitude estimator's (estimator.*, attctl.control.estimator)
+    ahrs_acc_rej: float = 10.0
+    ahrs_mag_rej: float = 10.0
+    ahrs_rej_timeout: float = 5.0
     streams: dict[str, float] = field(default_factory=dict)
     fixed: dict[str, float] = field(default_factory=dict)  # the read-only CA_* values of the airframe
     version: int = 0  # bumped on every accepted change
@@ -63,7 +68,9 @@ class LiveSettings:
             ref_accel_limit=cfg.reference.accel_limit, max_tilt=cfg.reference.max_tilt,
             setpoint_timeout=cfg.safety.setpoint_timeout, state_timeout=cfg.safety.state_timeout,
             airmode=cfg.controller.airmode, failed_mask=sum(1 << (i - 1) for i in set(cfg.controller.failed_rotors)),
-            streams={n: float(getattr(s, n)) for n in STREAM_NAMES}, fixed=airframe_params(cfg.airframe.geometry()),
+            streams={n: float(getattr(s, n)) for n in STREAM_NAMES}, fixed=fixed_params(cfg.airframe.geometry()),
+            ahrs_gain=cfg.estimator.gain, ahrs_acc_rej=cfg.estimator.acceleration_rejection,
+            ahrs_mag_rej=cfg.estimator.magnetic_rejection, ahrs_rej_timeout=cfg.estimator.rejection_timeout,
         )
 
     @property
@@ -81,6 +88,12 @@ class LiveSettings:
 
 @dataclass(frozen=True)
 class ParamSpec:
+    """One parameter. `lo`/`hi` bound a write; `doc` is the long description. The metadata fields feed the
+    MAVLink component metadata (attctl.gcs.metadata → parameter.json): `units` (SI, ASCII: "rad", "rad/s",
+    "1/s", "s", "Hz", "m", "N"), `short` (a GCS's label; derived from `doc` when empty), `increment` (a UI
+    step; 1 for integers when None), `reboot_required`, `values` ((value, label) of an enumeration),
+    `bitmask` (label of bit 0, 1, ...)."""
+
     name: str
     attr: str
     lo: float
@@ -88,6 +101,12 @@ class ParamSpec:
     integer: bool = False
     doc: str = ""
     readonly: bool = False
+    units: str = ""
+    short: str = ""
+    increment: float | None = None
+    reboot_required: bool = False
+    values: tuple[tuple[float, str], ...] = ()
+    bitmask: tuple[str, ...] = ()
 
 
 #: PX4's rotor-geometry parameters (CA_ROTOR_COUNT, CA_ROTORn_PX/PY/PZ/AX/AY/AZ/CT/KM, n = 0..7; unused rotors 0),
@@ -95,6 +114,7 @@ class ParamSpec:
 _ROTOR_FIELDS = (("PX", "position x, m (body FRD)"), ("PY", "position y, m"), ("PZ", "position z, m"),
                  ("AX", "thrust axis x (body FRD)"), ("AY", "thrust axis y"), ("AZ", "thrust axis z"),
                  ("CT", "thrust at full command, N"), ("KM", "moment ratio, m (> 0: counter-clockwise)"))
+_ROTOR_UNITS = {"PX": "m", "PY": "m", "PZ": "m", "AX": "", "AY": "", "AZ": "", "CT": "N", "KM": "m"}
 
 
 def airframe_params(geometry: Geometry) -> dict[str, float]:
@@ -108,35 +128,69 @@ def airframe_params(geometry: Geometry) -> dict[str, float]:
     return out
 
 
+def fixed_params(geometry: Geometry) -> dict[str, float]:
+    """The read-only parameters' values: the airframe's CA_* and the PX4-compatibility ones (px4_compat)."""
+    return {**airframe_params(geometry), **compat_params(geometry)}
+
+
 PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ATC_LAW", "law", 0, max(LAW_IDS.values()), True,
-              "control law: 0 = CBSC, 1 = SFTBSC, 2 = NFTBSC (the paper's), 3 = SNFTBSC (attctl's own)"),
-    ParamSpec("ATC_K1", "k1", 1e-3, 1000.0, False, "gain k1 of the virtual control α (eq. 11), 1/s"),
-    ParamSpec("ATC_K2", "k2", 1e-3, 1000.0, False, "gain k2 of the torque law (eq. 14), 1/s"),
-    ParamSpec("ATC_EXP_NUM", "exp_num", 1, 99, True, "exponent 2s-1 = NUM/DEN: numerator (odd)"),
-    ParamSpec("ATC_EXP_DEN", "exp_den", 1, 99, True, "exponent 2s-1 = NUM/DEN: denominator (odd)"),
-    ParamSpec("ATC_SMOOTH_L", "smoothing_width", 1e-3, 10.0, False, "smoothing width l of eq. (11), rad"),
+              "control law: 0 = CBSC, 1 = SFTBSC, 2 = NFTBSC (the paper's), 3 = SNFTBSC (attctl's own)",
+              short="Control law", values=tuple((float(v), LAW_LABELS[k]) for k, v in LAW_IDS.items())),
+    ParamSpec("ATC_K1", "k1", 1e-3, 1000.0, False, "gain k1 of the virtual control α (eq. 11), 1/s",
+              units="1/s", short="Gain k1 (virtual control)", increment=0.1),
+    ParamSpec("ATC_K2", "k2", 1e-3, 1000.0, False, "gain k2 of the torque law (eq. 14), 1/s",
+              units="1/s", short="Gain k2 (torque law)", increment=0.1),
+    ParamSpec("ATC_EXP_NUM", "exp_num", 1, 99, True, "exponent 2s-1 = NUM/DEN: numerator (odd)",
+              short="Exponent numerator (odd)", increment=2),
+    ParamSpec("ATC_EXP_DEN", "exp_den", 1, 99, True, "exponent 2s-1 = NUM/DEN: denominator (odd)",
+              short="Exponent denominator (odd)", increment=2),
+    ParamSpec("ATC_SMOOTH_L", "smoothing_width", 1e-3, 10.0, False, "smoothing width l of eq. (11), rad",
+              units="rad", short="Smoothing width l"),
     ParamSpec("ATC_SMOOTH_EPS", "smooth_eps", 1e-3, 10.0, False,
-              "SNFTBSC: width ε of the regularised powers, rad (z1) and rad/s (z2)"),
+              "SNFTBSC: width ε of the regularised powers, rad (z1) and rad/s (z2)", units="rad",
+              short="SNFTBSC regularisation width"),
     ParamSpec("ATC_ESO_BW", "observer_bw", 0.0, 200.0, False,
-              "SNFTBSC: disturbance-observer bandwidth, rad/s, 0 = off"),
-    ParamSpec("ATC_REF_BW", "ref_bandwidth", 0.1, 100.0, False, "setpoint filter bandwidth, rad/s"),
-    ParamSpec("ATC_REF_RATE", "ref_rate_limit", 0.01, 50.0, False, "setpoint filter rate limit, rad/s"),
-    ParamSpec("ATC_REF_ACC", "ref_accel_limit", 0.1, 1000.0, False, "setpoint filter accel limit, rad/s²"),
-    ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad"),
-    ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s"),
-    ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)"),
-    *(ParamSpec(sp.param, f"streams.{sp.name}", sp.min_hz, sp.max_hz, False, f"{sp.message} rate, Hz")
+              "SNFTBSC: disturbance-observer bandwidth, rad/s, 0 = off", units="rad/s",
+              short="SNFTBSC observer bandwidth"),
+    ParamSpec("ATC_REF_BW", "ref_bandwidth", 0.1, 100.0, False, "setpoint filter bandwidth, rad/s",
+              units="rad/s", short="Setpoint filter bandwidth"),
+    ParamSpec("ATC_REF_RATE", "ref_rate_limit", 0.01, 50.0, False, "setpoint filter rate limit, rad/s",
+              units="rad/s", short="Setpoint filter rate limit"),
+    ParamSpec("ATC_REF_ACC", "ref_accel_limit", 0.1, 1000.0, False, "setpoint filter accel limit, rad/s²",
+              units="rad/s^2", short="Setpoint filter accel limit"),
+    ParamSpec("ATC_MAX_TILT", "max_tilt", 0.01, math.pi, False, "roll/pitch setpoint limit, rad",
+              units="rad", short="Max tilt"),
+    ParamSpec("ATC_SP_TIMEOUT", "setpoint_timeout", 0.01, 60.0, False, "setpoint loss → HOLD after, s",
+              units="s", short="Setpoint loss timeout"),
+    ParamSpec("ATC_ST_TIMEOUT", "state_timeout", 0.005, 10.0, False, "state loss → failsafe after, s (real-time mode)",
+              units="s", short="State loss timeout"),
+    *(ParamSpec(sp.param, f"streams.{sp.name}", sp.min_hz, sp.max_hz, False, f"{sp.message} rate, Hz",
+                units="Hz", short=f"{sp.message} stream rate")
       for sp in STREAMS),
     ParamSpec("MC_AIRMODE", "airmode", 0, 2, True, "thrust during desaturation (PX4's MC_AIRMODE): 0 = only "
-              "reduced, 1 = raised for roll/pitch, 2 = raised for roll/pitch/yaw"),
+              "reduced, 1 = raised for roll/pitch, 2 = raised for roll/pitch/yaw", short="Airmode",
+              values=((0.0, "Disabled"), (1.0, "Roll/pitch"), (2.0, "Roll/pitch/yaw"))),
     ParamSpec("ATC_ROT_FAIL", "failed_mask", 0, 2**MAX_ROTORS - 1, True,
-              "bitmask of failed rotors (bit 0 = rotor 1, output order) the allocation leaves out"),
+              "bitmask of failed rotors (bit 0 = rotor 1, output order) the allocation leaves out",
+              short="Failed rotors", bitmask=tuple(f"Rotor {i + 1}" for i in range(MAX_ROTORS))),
     ParamSpec("CA_ROTOR_COUNT", "fixed.CA_ROTOR_COUNT", 0, MAX_ROTORS, True, "number of rotors (read-only)",
-              readonly=True),
+              readonly=True, short="Rotor count"),
     *(ParamSpec(f"CA_ROTOR{i}_{suffix}", f"fixed.CA_ROTOR{i}_{suffix}", -1e5, 1e5, False, f"rotor {i}: {doc} "
-                "(read-only)", readonly=True) for i in range(MAX_ROTORS) for suffix, doc in _ROTOR_FIELDS),
+                "(read-only)", readonly=True, units=_ROTOR_UNITS[suffix], short=f"Rotor {i} {doc.split(',')[0]}")
+      for i in range(MAX_ROTORS) for suffix, doc in _ROTOR_FIELDS),
+    ParamSpec("ATC_AHRS_GAIN", "ahrs_gain", 0.0, 10.0, False, "estimator.kind ahrs: the AHRS gain (Fusion's; "
+              "0 = gyro only)", units="", short="AHRS gain", increment=0.1),
+    ParamSpec("ATC_AHRS_ACC_REJ", "ahrs_acc_rej", 0.0, 90.0, False, "AHRS: accelerometer ignored beyond this "
+              "error, deg (0 = never)", units="deg", short="AHRS accel rejection"),
+    ParamSpec("ATC_AHRS_MAG_REJ", "ahrs_mag_rej", 0.0, 90.0, False, "AHRS: magnetometer ignored beyond this "
+              "error, deg (0 = never)", units="deg", short="AHRS mag rejection"),
+    ParamSpec("ATC_AHRS_REJ_TO", "ahrs_rej_timeout", 0.0, 60.0, False, "AHRS: a rejected sensor is trusted "
+              "again after this long, s (Fusion's rejection_timeout)", units="s", short="AHRS rejection timeout"),
 )
+#: The PX4-compatibility parameters ground stations read (attctl.params.px4_compat), read-only, after ours.
+PARAMS += tuple(ParamSpec(name, f"fixed.{name}", 0.0, 1e7, True, doc, readonly=True)
+                for name, doc in COMPAT_DOCS.items())
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 ID_TO_LAW = {v: k for k, v in LAW_IDS.items()}
 
@@ -156,6 +210,8 @@ def get_param(live: LiveSettings, name: str) -> float:
 def _checked_value(spec: ParamSpec, value: float) -> float | int:
     """`value` for `spec` (an int for integer parameters), or ParamError naming the parameter."""
     name = spec.name
+    if spec.readonly and name in COMPAT_DOCS:
+        raise ParamError(f"{name} is read-only: it tells ground stations what attctl is in PX4's terms")
     if spec.readonly:
         raise ParamError(f"{name} is read-only: the airframe comes from the configuration (airframe.preset, "
                          "airframe.rotors); change it there and restart")

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from testkit import Harness
 
+from attctl.params.table import PARAMS
+
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -47,6 +49,8 @@ async def _session(port: int) -> dict:
         out["k1"] = await param.get_param_float("ATC_K1")
         await param.set_param_float("ATC_K1", 2.5)
         out["k1_after"] = await param.get_param_float("ATC_K1")
+        every = await param.get_all_params()  # PARAM_REQUEST_LIST: PX4's _HASH_CHECK first, which MAVSDK skips
+        out["all_names"] = [p.name for p in every.float_params] + [p.name for p in every.int_params]
         q = await asyncio.wait_for(_first(tel.subscribe_attitude_quaternion()), 10)
         out["quat_norm"] = q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z
         out["mode_start"] = await asyncio.wait_for(_first(tel.subscribe_flight_mode()), 10)
@@ -87,6 +91,7 @@ def test_mavsdk_offboard_attitude(tmp_path: Path, harness: Harness) -> None:
     assert out["autopilot"] == Autopilot.PX4, out  # MAV_AUTOPILOT_PX4: MAVSDK treats us as PX4
     assert out["posctl"] != "accepted" and out["mode_after_posctl"] == FlightMode.HOLD, out
     assert out["k1"] == 2.0 and out["k1_after"] == 2.5
+    assert sorted(out["all_names"]) == sorted(p.name for p in PARAMS), out["all_names"]
     assert abs(out["quat_norm"] - 1.0) < 1e-3, out  # ATTITUDE_QUATERNION reaches attitude_quaternion()
     assert out["mode_start"] == FlightMode.HOLD, out
     assert out["mode_offboard"] == FlightMode.OFFBOARD, out

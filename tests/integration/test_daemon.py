@@ -103,6 +103,9 @@ def test_gcs_session(tmp_path: Path, harness: Harness) -> None:
         while True:
             p = recv(m, "PARAM_VALUE", 3)
             assert p is not None, f"only {len(params)} params"
+            if p.param_id == "_HASH_CHECK":  # PX4's cache check first (index -1, uint32): not a parameter
+                assert p.param_index == 65535 and not params
+                continue
             params[p.param_id] = p.param_value
             assert p.param_type == 9
             if len(params) == p.param_count:
@@ -194,9 +197,14 @@ def test_gcs_session(tmp_path: Path, harness: Harness) -> None:
         m.mav.command_long_send(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = recv(m, "COMMAND_ACK", 3, lambda a: a.command == 31337)
         assert ack is not None and ack.result == 3  # MAV_RESULT_UNSUPPORTED
-        m.mav.file_transfer_protocol_send(0, 1, 1, bytes([5, 0, 0, 3] + [0] * 247))
+        m.mav.file_transfer_protocol_send(0, 1, 1, bytes([5, 0, 0, 3] + [0] * 247))  # ListDirectory of the root
         ftp = recv(m, "FILE_TRANSFER_PROTOCOL", 3)
-        assert ftp is not None and ftp.payload[3] == 129  # NAK
+        assert ftp is not None and ftp.payload[3] == 128  # ACK: the read-only metadata files (attctl.gcs.ftp)
+        assert bytes(ftp.payload[12:12 + ftp.payload[4]]).split(b"\t")[0] == b"Fgeneral.json"
+        rm = bytes([7, 0, 0, 8, 13] + [0] * 7) + b"/general.json".ljust(239, b"\0")  # RemoveFile /general.json
+        m.mav.file_transfer_protocol_send(0, 1, 1, rm)
+        ftp = recv(m, "FILE_TRANSFER_PROTOCOL", 3)
+        assert ftp is not None and ftp.payload[3] == 129 and ftp.payload[12] == 9  # RemoveFile: NAK FileProtected
         for mtype in ("SYS_STATUS", "SERVO_OUTPUT_RAW", "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS"):
             assert recv(m, mtype, 3) is not None, mtype
         dv = recv(m, "DEBUG_VECT", 3, lambda v: v.name == "TORQUE")

@@ -11,7 +11,7 @@ import os
 import time
 
 import pytest
-from testkit import Harness, recv
+from testkit import Harness, crc32part_reference, recv
 
 from attctl import procs
 
@@ -58,7 +58,8 @@ def test_autopilot_version_as_qgc_reads_it(bare) -> None:
     """QGC src/FirmwarePlugin/PX4/PX4FirmwarePlugin.cc, PX4FirmwarePlugin::_handleAutopilotVersion: major =
     flight_sw_version >> 24, minor >> 16, patch >> 8, a warning below 1.4.1 (and for 0, our old value). We report
     the PX4 release we follow (v1.15.4, FIRMWARE_VERSION_TYPE_OFFICIAL), attctl's version as middleware, and the
-    capabilities we honour (QGC's Vehicle::_handleAutopilotVersion reads MAVLINK2, COMMAND_INT, no FTP)."""
+    capabilities we honour (QGC's Vehicle::_handleAutopilotVersion reads MAVLINK2, COMMAND_INT, FTP: the read-only
+    component-metadata server, attctl.gcs.ftp)."""
     d, m = bare
     _drain(m)
     m.mav.command_long_send(1, 1, REQ_CAPABILITIES, 0, 1, 0, 0, 0, 0, 0, 0)  # QGC's first request
@@ -71,8 +72,8 @@ def test_autopilot_version_as_qgc_reads_it(bare) -> None:
     assert ((mw >> 24) & 0xFF, (mw >> 16) & 0xFF, (mw >> 8) & 0xFF, mw & 0xFF) == (0, 1, 0, 0xFF)  # attctl 0.1.0
     want = (MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
             | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-            | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-    assert av.capabilities == want and not av.capabilities & MAV.MAV_PROTOCOL_CAPABILITY_FTP
+            | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | MAV.MAV_PROTOCOL_CAPABILITY_FTP)
+    assert av.capabilities == want
 
 
 def test_heartbeat_flags_as_px4_sets_them(bare) -> None:
@@ -208,3 +209,120 @@ def test_flying_flags_landed_state_and_current_mode_on_change(harness: Harness) 
     m.mav.command_long_send(1, 1, ARM, 0, 0, 0, 0, 0, 0, 0, 0)
     assert recv(m, "EXTENDED_SYS_STATE", 5, lambda e: e.landed_state == MAV.MAV_LANDED_STATE_ON_GROUND)
     assert d.stop() == 0
+
+
+def _mavros_setpoints(m, seconds: float, q: list[float], seen: list) -> float:
+    """SET_ATTITUDE_TARGET at 20 Hz for `seconds` as mavros's setpoint_raw plugin sends a user's attitude
+    target (mavros/src/plugins/setpoint_raw.cpp, `SetpointRawPlugin::attitude_cb` → `set_attitude_target`:
+    body rates ignored, thrust given), reading what comes meanwhile into `seen`; the monotonic time of the last
+    setpoint sent."""
+    end = time.monotonic() + seconds
+    last = time.monotonic()
+    while time.monotonic() < end:
+        m.mav.set_attitude_target_send(0, 1, 1, 0b00000111, q, 0.0, 0.0, 0.0, 0.5)
+        last = time.monotonic()
+        stop = last + 0.05
+        while (left := stop - time.monotonic()) > 0:
+            x = m.recv_match(blocking=True, timeout=left)
+            if x is not None:
+                seen.append(x)
+    return last
+
+
+def test_offboard_survives_a_0_8_s_setpoint_gap_as_on_px4(harness: Harness) -> None:
+    """mavros's offboard recipe against PX4 (PX4 docs, "MAVROS Offboard control example"; mavros
+    src/plugins/sys_status.cpp `SystemStatusPlugin::set_mode_cb` sends SET_MODE with PX4's custom mode, the
+    command plugin arms with COMMAND_LONG 400): setpoints stream first, then OFFBOARD, then arm; mavros speaks as
+    system 1, component 240 (MAV_COMP_ID_UDP_BRIDGE) on the offboard link. A 0.8 s pause in the setpoints —
+    a ROS node's hiccup — keeps OFFBOARD, as PX4's COM_OF_LOSS_T (1.0 s) does; a 1.5 s one falls to HOLD."""
+    sitl = harness.sitl("sim.speed=1.0", "initial.attitude=[0,0,0]", "initial.rates=[0,0,0]")
+    ros = harness.gcs(source_system=1)
+    ros.mav.srcComponent = 240
+    d = harness.daemon(sitl, None, "mode=HOLD", f"links.offboard=udpout:127.0.0.1:{procs.port_of(ros.port)}")
+    assert recv(ros, "HEARTBEAT", 15, lambda h: h.system_status == 3) is not None, d.text()[-1500:]
+    q = [1.0, 0.0, 0.0, 0.0]
+    seen: list = []
+    _mavros_setpoints(ros, 1.0, q, seen)
+    ros.mav.set_mode_send(1, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD)
+    ros.mav.command_long_send(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    _mavros_setpoints(ros, 1.0, q, seen)
+    assert any(x.get_type() == "HEARTBEAT" and x.custom_mode == OFFBOARD and x.base_mode & ARMED for x in seen), \
+        d.text()[-1500:]
+    for _attempt in range(3):  # a wall-clock gap that overran (a descheduled test process) is tried again
+        ros.mav.set_mode_send(1, MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, OFFBOARD)
+        last = _mavros_setpoints(ros, 0.5, q, seen)
+        losses = d.text().count("setpoint loss detected")
+        seen.clear()
+        while (left := last + 0.8 - time.monotonic()) > 0:  # the gap: nothing sent, everything read
+            x = ros.recv_match(blocking=True, timeout=left)
+            if x is not None:
+                seen.append(x)
+        gap = time.monotonic() - last
+        _mavros_setpoints(ros, 0.5, q, seen)
+        if gap < 0.95:
+            break
+    assert gap < 0.95, f"the test process could not keep a 0.8 s gap: {gap:.3f} s"
+    hbs = [x for x in seen if x.get_type() == "HEARTBEAT"]
+    assert hbs and all(h.custom_mode == OFFBOARD for h in hbs), [h.custom_mode for h in hbs]
+    assert d.text().count("setpoint loss detected") == losses, d.text()[-1500:]
+    # a longer pause than COM_OF_LOSS_T: HOLD (PX4's default offboard-loss action is position hold)
+    assert recv(ros, "HEARTBEAT", 10, lambda h: h.custom_mode == HOLD) is not None, d.text()[-1500:]
+    assert "setpoint loss detected" in d.text()
+    assert d.stop() == 0
+
+
+def _param_list(m) -> tuple[int | None, dict[str, float], int]:
+    """PARAM_REQUEST_LIST as QGC's ParameterManager::refreshAllParameters; (the _HASH_CHECK value, {name: value},
+    param_count)."""
+    import struct
+
+    _drain(m)
+    m.mav.param_request_list_send(1, 1)
+    hash_value, params, count = None, {}, -1
+    while count < 0 or len(params) < count:
+        p = recv(m, "PARAM_VALUE", 5)
+        assert p is not None, f"{len(params)} of {count} parameters"
+        if p.param_id == "_HASH_CHECK":
+            hash_value = struct.unpack("<I", p.get_msgbuf()[10:14])[0]
+        else:
+            params[p.param_id] = p.param_value
+        count = p.param_count
+    return hash_value, params, count
+
+
+def test_qgc_parameter_load_finds_its_parameters_and_its_cache_hash(bare) -> None:
+    """QGC's initial parameter load (src/FactSystem/ParameterManager.cc): the parameters its PX4 setup
+    components read exist and pass (src/AutoPilotPlugins/PX4/AirframeComponent.cc, SensorsComponent.cc,
+    PX4RadioComponent.cc, FlightModesComponent.cc, PowerComponent.cc `setupComplete`), so neither "Parameters are
+    missing from firmware" nor "...require setup prior to flight"; `_HASH_CHECK` comes first and equals the CRC
+    QGC computes over the values it received (`_tryCacheHashLoad`: its cache is a QMap, walked in name order,
+    name bytes then the float's 4 bytes), so on the next connect QGC loads its cache and tells us to stop
+    (PARAM_SET _HASH_CHECK), which we do, silently, as PX4's mavlink_parameters.cpp."""
+    import struct
+
+    _d, m = bare
+    hash_value, params, _count = _param_list(m)
+    assert params["SYS_AUTOSTART"] != 0  # AirframeComponent
+    assert params["CAL_GYRO0_ID"] != 0 and params["CAL_ACC0_ID"] != 0  # SensorsComponent
+    assert params["SYS_HAS_MAG"] == 0 or params["CAL_MAG0_ID"] != 0
+    assert params["COM_RC_IN_MODE"] == 1  # Radio and Flight Modes need no RC_MAP_*
+    assert not any(n.startswith("BAT1_") for n in params)  # PowerComponent: nothing to set up
+    crc = 0
+    for name in sorted(params):
+        crc = crc32part_reference(name.encode(), crc)
+        crc = crc32part_reference(struct.pack("<f", params[name]), crc)
+    assert hash_value == crc
+    # the next connect: the cache matches, QGC says so, the list stops without another word
+    _drain(m)
+    m.mav.param_request_list_send(1, 1)
+    first = recv(m, "PARAM_VALUE", 5)
+    assert first is not None and first.param_id == "_HASH_CHECK"
+    m.mav.param_set_send(1, 1, b"_HASH_CHECK", first.param_value, 5)
+    after = []
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        x = m.recv_match(blocking=True, timeout=0.1)
+        if x is not None and x.get_type() in ("PARAM_VALUE", "STATUSTEXT"):
+            after.append(x)
+    assert len([x for x in after if x.get_type() == "PARAM_VALUE"]) < len(params)
+    assert not [x for x in after if x.get_type() == "STATUSTEXT"], [x.text for x in after]

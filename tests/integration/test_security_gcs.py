@@ -256,6 +256,9 @@ def _stranger_requests(p: mavlink2.MAVLink) -> dict[str, list[bytes]]:
         "MISSION_CLEAR_ALL": [_pack(p, p.mission_clear_all_encode(1, 1, 0))] * five,
         "FILE_TRANSFER_PROTOCOL ListDirectory": [ftp(3)] * five,
         "FILE_TRANSFER_PROTOCOL None": [ftp(0)] * five,
+        "FILE_TRANSFER_PROTOCOL OpenFileRO (refused)": [_pack(p, p.file_transfer_protocol_encode(
+            0, 1, 1, bytes([1, 0, 0, 4, 15] + [0] * 7) + b"/parameter.json".ljust(239, b"\0")))] * five,
+        "FILE_TRANSFER_PROTOCOL BurstReadFile": [ftp(15)] * five,
         "SET_MODE (not ours)": [_pack(p, p.set_mode_encode(1, 1, 99))] * five,
         "SET_ATTITUDE_TARGET": [_pack(p, p.set_attitude_target_encode(0, 1, 1, 0, [1.0, 0.0, 0.0, 0.0],
                                                                       0.0, 0.0, 0.0, 0.5))] * five,

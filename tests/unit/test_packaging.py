@@ -39,7 +39,11 @@ def test_the_package_configs_are_the_repositorys_configs_directory() -> None:
 
 def test_every_yaml_in_configs_is_package_data() -> None:
     globs = PYPROJECT["tool"]["setuptools"]["package-data"]["attctl"]
-    assert globs == ["configs/*.yaml"]
+    assert globs[0] == "configs/*.yaml"
+    # the vendored MAVLink component-metadata schemas (attctl/gcs/schemas) ship too
+    vendored = {p.relative_to(ROOT / "attctl").as_posix() for p in (ROOT / "attctl" / "gcs" / "schemas").iterdir()}
+    assert vendored == {f for g in globs[1:] for f in vendored if Path(f).match(g)}
+    assert {"gcs/schemas/general.schema.json", "gcs/schemas/parameter.schema.json"} <= vendored
     shipped = sorted(p.name for p in packaged_configs().iterdir() if p.name.endswith(".yaml"))
     assert shipped == sorted(p.name for p in (ROOT / "configs").glob("*.yaml"))
     assert {"default.yaml", "sitl.yaml", "montecarlo.yaml", "demo.yaml"} <= set(shipped)

@@ -4,7 +4,7 @@ AUTOPILOT_VERSION, ATTITUDE_QUATERNION — the builders alone, no sockets."""
 from __future__ import annotations
 
 from attctl.core.laws import Reference
-from attctl.gcs import services
+from attctl.gcs import ftp, metadata, services
 from attctl.gcs.streams import Snapshot, build
 from attctl.mavlink import codec as mio
 
@@ -69,16 +69,18 @@ class _Peer:
 
 def test_ftp_target_checks_none_ack_and_responses_never_answered() -> None:
     p = _Peer()
-    req = bytes([5, 0, 2, 3] + [0] * 247)  # seq 5, session 2, opcode 3 (ListDirectory)
-    assert services.on_ftp(0.0, p, 1, 1, req, 1, 1)
-    assert p.sent[-1][4][3] == services.FTP_NAK and p.sent[-1][4][0] == 6 and p.sent[-1][4][5] == 3
-    assert not services.on_ftp(0.0, p, 2, 1, req, 1, 1) and len(p.sent) == 1  # another system: ignored
-    assert not services.on_ftp(0.0, p, 1, 9, req, 1, 1) and len(p.sent) == 1  # another component
-    services.on_ftp(0.0, p, 0, 0, bytes([8, 0, 0, 0] + [0] * 247), 1, 1)  # opcode 0 (None): ACK
+    server = ftp.FtpServer(metadata.served().files)
+    req = bytes([5, 0, 2, 7] + [0] * 247)  # seq 5, session 2, opcode 7 (WriteFile): read-only, refused
+    assert services.on_ftp(0.0, p, 1, 1, req, 1, 1, server)
+    assert p.sent[-1][4][3] == services.FTP_NAK and p.sent[-1][4][0] == 6 and p.sent[-1][4][5] == 7
+    assert p.sent[-1][4][12] == ftp.ERR_FILE_PROTECTED
+    assert not services.on_ftp(0.0, p, 2, 1, req, 1, 1, server) and len(p.sent) == 1  # another system: ignored
+    assert not services.on_ftp(0.0, p, 1, 9, req, 1, 1, server) and len(p.sent) == 1  # another component
+    services.on_ftp(0.0, p, 0, 0, bytes([8, 0, 0, 0] + [0] * 247), 1, 1, server)  # opcode 0 (None): ACK
     assert p.sent[-1][4][3] == services.FTP_ACK and p.sent[-1][4][4] == 0
     n = len(p.sent)
     for op in (128, 129):  # an ACK or NAK from the other side is a response: no answer
-        services.on_ftp(0.0, p, 1, 1, bytes([1, 0, 0, op] + [0] * 247), 1, 1)
+        services.on_ftp(0.0, p, 1, 1, bytes([1, 0, 0, op] + [0] * 247), 1, 1, server)
     assert len(p.sent) == n
 
 
@@ -87,4 +89,4 @@ def test_autopilot_version_advertises_c_cast_parameter_encoding() -> None:
     services.send_autopilot_version(0.0, p, 1)
     caps = p.sent[0][1]
     assert caps & MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST and caps & MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert not caps & MAV.MAV_PROTOCOL_CAPABILITY_FTP
+    assert caps & MAV.MAV_PROTOCOL_CAPABILITY_FTP  # the read-only component-metadata server (attctl.gcs.ftp)

@@ -42,13 +42,17 @@ def test_admitted_by_a_ground_station_heartbeat_only() -> None:
     try:
         gcs = s.links.by_name["gcs"]
         assert gcs.udp is not None
-        kinds = {"gcs": (255, 6), "onboard": (254, 18), "vehicle": (2, 2), "ourselves": (1, 6)}
+        # (sysid, compid, type): mavros speaks as an onboard controller of our own system (1, 240: its defaults,
+        # mavros node parameters system_id / component_id); a "GCS" or an onboard app with our own component id
+        # is an echo or a clash, not a peer
+        kinds = {"gcs": (255, 190, 6), "onboard": (254, 190, 18), "vehicle": (2, 1, 2), "ourselves": (1, 190, 6),
+                 "mavros": (1, 240, 18), "our_component": (1, 1, 18)}
         socks = {k: s.socket() for k in kinds}
-        for k, (sysid, mav_type) in kinds.items():
-            p = packer(sysid)
+        for k, (sysid, compid, mav_type) in kinds.items():
+            p = packer(sysid, compid)
             s.send(socks[k], [pack(p, p.heartbeat_encode(mav_type, 8, 0, 0, 4))])
         live = set(gcs.udp.peers.live(time.monotonic()))
-        assert live == {socks["gcs"].getsockname(), socks["onboard"].getsockname()}
+        assert live == {socks[k].getsockname() for k in ("gcs", "onboard", "mavros")}
         p = packer(77)  # a script that only sends commands: answered, never a peer
         script = s.socket()
         s.send(script, [pack(p, p.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))])
@@ -107,7 +111,8 @@ def test_the_list_goes_to_its_requester_only_paced() -> None:
         assert len(first) == PARAMS_PER_CALL  # paced: a few per pass
         s.pump(0.3)
         values = first + decode(drain(peer))
-        assert sorted(v.param_index for v in values) == list(range(len(PARAMS)))
+        assert values[0].param_id == "_HASH_CHECK" and values[0].param_index == 65535  # PX4's first
+        assert sorted(v.param_index for v in values[1:]) == list(range(len(PARAMS)))
         assert "PARAM_VALUE" not in _types(drain(s.remotes["gcs"]))  # the list is nobody else's
         # a read from an admitted peer is the protocol's broadcast: every ground station's copy stays current
         s.send(peer, [pack(pp, pp.param_request_read_encode(1, 1, b"ATC_K2", -1))])

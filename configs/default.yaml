@@ -42,7 +42,7 @@ controller:
   smooth_eps: 0.1
   observer_bandwidth: 12.0
   signed_drag: null
-  kinematics: paper
+  kinematics: auto
   rate_hz: 1000.0
   lockstep: true
   realtime_priority: 0
@@ -122,3 +122,11 @@ record:
 params:
   store: true
   file: null
+estimator:
+  kind: truth
+  gain: 0.5
+  acceleration_rejection: 10.0
+  magnetic_rejection: 10.0
+  rejection_timeout: 5.0
+  gyroscope_range: 2000.0
+  magnetometer: true

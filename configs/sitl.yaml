@@ -27,6 +27,7 @@ sim:
                            # sim.port that the controller connects to (HIL_SENSOR + HIL_STATE_QUATERNION, lockstep)
   state_rates_frame: frd   # px4: frame of HIL_STATE_QUATERNION's body rates; flu = as RotorPy sends them (pitch and
                            # yaw rate negated); the HIL_SENSOR gyro is always body FRD
+  accel_frame: frd         # px4: frame of HIL_SENSOR's accelerometer; flu = y and z negated (a frame bug, for tests)
 
 # The controller's airframe section (attctl.config.sections.AirframeConfig, same keys and defaults as
 # configs/default.yaml), so that the plant flies the parameters the controller assumes.
@@ -73,6 +74,8 @@ faults:
     rate_std: [0.0, 0.0, 0.0]    # rad/s
     angle_bias: [0.0, 0.0, 0.0]  # rad
     rate_bias: [0.0, 0.0, 0.0]   # rad/s
+    accel_std: 0.0               # m/s², on HIL_SENSOR's accelerometer (sim.protocol: px4)
+    mag_std: 0.0                 # gauss, on HIL_SENSOR's magnetometer (sim.protocol: px4)
   delay_steps: 0           # the reported state is the true state this many steps ago
   loss:
     state: 0.0             # probability that a state datagram we send is dropped

@@ -112,6 +112,9 @@ class SimConfig:
     state_rates_frame: str = field_("frd", choices=("frd", "flu"),
                                     doc="px4: the frame of HIL_STATE_QUATERNION's body rates (flu: as RotorPy sends "
                                         "them, pitch and yaw rate negated; the HIL_SENSOR gyro stays FRD)")
+    accel_frame: str = field_("frd", choices=("frd", "flu"),
+                              doc="px4: the frame of HIL_SENSOR's accelerometer (flu: y and z negated, a frame bug "
+                                  "a simulator can have; the AHRS tests check that it is caught)")
 
     def validate(self) -> None:
         us = self.dt * 1e6
@@ -187,6 +190,10 @@ class NoiseConfig:
     rate_std: tuple[float, float, float] = field_((0.0, 0.0, 0.0), lo=0.0, hi=10.0, doc="rad/s")
     angle_bias: tuple[float, float, float] = field_((0.0, 0.0, 0.0), lo=-1.0, hi=1.0, doc="rad")
     rate_bias: tuple[float, float, float] = field_((0.0, 0.0, 0.0), lo=-10.0, hi=10.0, doc="rad/s")
+    accel_std: float = field_(0.0, lo=0.0, hi=50.0, doc="m/s², white noise on each HIL_SENSOR accelerometer axis "
+                                                         "(sim.protocol px4)")
+    mag_std: float = field_(0.0, lo=0.0, hi=5.0, doc="gauss, white noise on each HIL_SENSOR magnetometer axis "
+                                                      "(sim.protocol px4)")
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,8 @@ simulator_mavlink, as Gazebo, jMAVSim and RotorPy's PX4Multirotor are.
   FLU with `sim.state_rates_frame: flu` as RotorPy sends them —, xacc/yacc/zacc the specific force in mG)
   then `HIL_SENSOR` (time_usec = t; xgyro/ygyro/zgyro the observed body rates in FRD, rad/s: the
   `faults.noise` rate noise and bias are on them; xacc/yacc/zacc the specific force in body FRD, m/s²;
-  xmag/ymag/zmag an Earth field rotated into the body, gauss; a standard-atmosphere baro; fields_updated
+  xmag/ymag/zmag an Earth field rotated into the body, gauss (white noise `faults.noise.accel_std` m/s² and
+  `mag_std` gauss on these two, seeded by `faults.seed`); a standard-atmosphere baro; fields_updated
   accel | gyro | mag | baro; id 0), both in the order RotorPy sends them. Then we wait for the
   HIL_ACTUATOR_CONTROLS with time_usec == t (others: stale, counted), apply it, integrate one `sim.dt` and
   send the next step. No resend: TCP does not lose the state, and a controller that connects is sent the
@@ -28,18 +29,20 @@ f_b = (0, 0, −g); pitched up by θ, f_b = (g·sin θ, 0, −g·cos θ) — wha
 from __future__ import annotations
 
 import json
-import math
 import select
 import socket
 import sys
 import time
 from typing import TextIO
 
+import numpy as np
+
 from attctl.config.schema import ConfigError
 from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec, vehicle_type
 from attctl.mavlink.tcp import FrameSplitter, TcpServer
 from sitl.config import SitlConfig
 from sitl.counters import SitlCounters
+from sitl.housekeeping import Housekeeping
 from sitl.server import _Pace
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
@@ -93,16 +96,18 @@ class Px4SitlServer:
         self.codec = MavCodec(cfg.sim.sysid, cfg.sim.compid)
         self.mav_type = vehicle_type(self.vehicle.n)
         self.flu = cfg.sim.state_rates_frame == "flu"
+        self.accel_flu = cfg.sim.accel_frame == "flu"
+        noise = cfg.faults.noise
+        self._imu_std = (noise.accel_std, noise.mag_std)
+        self._imu_rng = np.random.default_rng([cfg.faults.seed, 1])  # its own stream: the plant's noise unchanged
         self.conn: socket.socket | None = None
         self.peer: tuple | None = None
         self.splitter = FrameSplitter()
         self.client_seen = 0.0
         self.stop = False
         self.exit_code = 0
-        self._usr1 = False
         self.truth.start_telemetry(lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
-        self._hb_period = 1.0 / cfg.sim.heartbeat_hz if cfg.sim.heartbeat_hz > 0 else math.inf
-        self._status_period = cfg.sim.status_period if cfg.sim.status_period > 0 else math.inf
+        self.house = Housekeeping(cfg, self._beat, self.status)
         self._end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
 
     # -- messages ------------------------------------------------------------------------------------------
@@ -115,11 +120,19 @@ class Px4SitlServer:
         p, qr, r = o[3], o[4], o[5]
         fx, fy, fz = specific_force(q)
         mx, my, mz = body_from_ned(q, MAG_NED)
+        ax, ay, az = fx, fy, fz
+        a_s, m_s = self._imu_std
+        if a_s > 0.0 or m_s > 0.0:  # faults.noise.accel_std / mag_std: on HIL_SENSOR only
+            n = self._imu_rng.standard_normal(6).tolist()
+            ax, ay, az = fx + a_s * n[0], fy + a_s * n[1], fz + a_s * n[2]
+            mx, my, mz = mx + m_s * n[3], my + m_s * n[4], mz + m_s * n[5]
+        if self.accel_flu:  # sim.accel_frame: flu, a frame bug on purpose
+            ay, az = -ay, -az
         sp, sq, sr = (p, -qr, -r) if self.flu else (p, qr, r)
         mg = 1000.0 / G
         hsq = self._pack_hsq(t_us, *q, sp, sq, sr, 0, 0, 0, 0, 0, 0, 0, 0,
                              _i16(fx * mg), _i16(fy * mg), _i16(fz * mg))
-        sensor = self._pack_sensor(t_us, fx, fy, fz, p, qr, r, mx, my, mz, SEA_LEVEL_HPA, 0.0, 0.0, 20.0, FIELDS, 0)
+        sensor = self._pack_sensor(t_us, ax, ay, az, p, qr, r, mx, my, mz, SEA_LEVEL_HPA, 0.0, 0.0, 20.0, FIELDS, 0)
         return hsq + sensor
 
     def heartbeat(self) -> bytes:
@@ -202,18 +215,12 @@ class Px4SitlServer:
         self.log.write(f"{prefix} t={self.vehicle.t:.3f}s {self.counters.line()}\n")
         self.log.flush()
 
+    def _beat(self) -> None:
+        if self.conn is not None:
+            self._send(self.heartbeat())
+
     def _housekeeping(self, now: float) -> float:
-        if now >= self._next_hb:
-            if self.conn is not None:
-                self._send(self.heartbeat())
-            self._next_hb = now + self._hb_period
-        if now >= self._next_status:
-            self.status()
-            self._next_status = now + self._status_period
-        if self._usr1:
-            self._usr1 = False
-            self.status("sitl: counters")
-        return min(self._next_hb, self._next_status)
+        return self.house.run(now)
 
     # -- the loop --------------------------------------------------------------------------------------------
     def run(self) -> int:
@@ -227,9 +234,7 @@ class Px4SitlServer:
                                                     "mode": cfg.mode, "protocol": "px4", "zenoh_listen": zenoh_listen,
                                                     "signing": False}) + "\n")
         self.log.flush()
-        now = time.monotonic()
-        self._next_hb = now
-        self._next_status = now + self._status_period
+        self.house.start(time.monotonic())
         try:
             self._lockstep()
         finally:
@@ -282,14 +287,14 @@ class Px4SitlServer:
         pace = _Pace(cfg.speed_factor, cfg.dt, self.vehicle.k)
         spin_max = cfg.spin_us * 1e-6
         spin_hit = True
-        tick = min(0.05, self._hb_period / 2.0)
+        tick = min(0.05, self.house.hb_period / 2.0)
         listen_fd = self.server.sock.fileno()
         next_house = self._housekeeping(time.monotonic())
         poll = select.poll()
         polled = -2  # the fd polled: the served connection's, or the listening socket's (-1) while none is
         while not self.stop:
             now = time.monotonic()
-            if now >= next_house or self._usr1:
+            if now >= next_house or self.house.counters_wanted:
                 next_house = self._housekeeping(now)
             if self.conn is not None and now - self.client_seen > cfg.client_timeout and self._take(now):
                 pace.restart(now, self.vehicle.k)  # the served one went silent and a new connection waited

@@ -115,6 +115,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--airframes", action="store_true",
                    help="only the per-airframe figures (paper_plus, quad_x, hexa_x): the tick as wired (python, "
                         "numba) and the lockstep factor, in one run so that they compare")
+    p.add_argument("--estimator-plant", choices=("attctl", "rotorpy"), default="attctl",
+                   help="with --estimator: the plant, our SITL (default) or RotorPy's (the rotorpy extra)")
+    p.add_argument("--estimator", action="store_true",
+                   help="only the estimator figures: each law on the px4-protocol SITL with IMU noise, flown on the "
+                        "truth vs on the AHRS (estimator.kind ahrs; the ahrs extra): settle times, RMS errors")
+    p.add_argument("--ros2", action="store_true",
+                   help="only the ROS 2 bridge's figures (attctl.bench.ros2; the ros2 extra): state → ROS message "
+                        "latency, topic rates, the extra's install size")
     return p
 
 
@@ -252,6 +260,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"attctl bench: --json: directory {parent} does not exist", file=sys.stderr)
             return 2
     t0 = time.perf_counter()
+    if args.estimator:
+        from attctl.bench.estimator import estimator_bench, render  # the ahrs extra: only when asked
+
+        est = estimator_bench(log=lambda s: print(s, file=sys.stderr, flush=True), plant=args.estimator_plant)
+        print(render(est))
+        if args.json:
+            Path(args.json).write_text(json.dumps(est, indent=2, allow_nan=False) + "\n")
+        return 0
+    if args.ros2:
+        from attctl.bench.ros2 import ros2_figures  # the ros2 extra: only when asked
+
+        ros = ros2_figures(10.0 if args.quick else 30.0)
+        print(json.dumps(ros, indent=2))
+        if args.json:
+            Path(args.json).write_text(json.dumps(ros, indent=2) + "\n")
+        return 0
     if args.airframes:
         doc = airframe_bench(args.quick, lambda s: print(s, file=sys.stderr, flush=True))
         for name, fig in doc["airframes"].items():

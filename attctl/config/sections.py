@@ -16,12 +16,21 @@ import re
 import typing
 from dataclasses import dataclass
 
+from attctl.config.estimator import EstimatorConfig
 from attctl.config.files import check_private, check_trusted
 from attctl.config.schema import (
     field_,
 )
 from attctl.core.compiled.tick_kernel import KERNELS
-from attctl.core.geometry import HUMMINGBIRD, MAX_ROTORS, Geometry, Rotor, hummingbird_geometry, preset
+from attctl.core.geometry import (
+    HUMMINGBIRD,
+    MAX_ROTORS,
+    ROTORPY_ORDER,
+    Geometry,
+    Rotor,
+    hummingbird_geometry,
+    preset,
+)
 from attctl.core.geometry import PRESETS as GEOMETRY_PRESETS
 from attctl.core.laws import LawParams, parse_exponent
 from attctl.core.model import Airframe
@@ -55,7 +64,9 @@ HUMMINGBIRD_AIRFRAME = {
 
 #: `airframe.preset` values: the rotor layouts of attctl.core.geometry (scaled by arm_length, thrust_coeff·Ω_max²
 #: and yaw_ratio), a real vehicle's whole airframe, or `custom` (the `rotors` list).
-AIRFRAME_PRESETS = (*GEOMETRY_PRESETS, "hummingbird", "custom")
+#: `rotorpy_hummingbird` is the same vehicle with its rotors in RotorPy's own order (r1 front-left, r2 front-right,
+#: r3 rear-right, r4 rear-left): what RotorPy's PX4Multirotor takes HIL_ACTUATOR_CONTROLS.controls[i] as.
+AIRFRAME_PRESETS = (*GEOMETRY_PRESETS, "hummingbird", "rotorpy_hummingbird", "custom")
 
 
 @dataclass(frozen=True)
@@ -104,7 +115,8 @@ class AirframeConfig:
     rotor_speed_max: float = field_(400.0, lo=1.0, hi=1e5, doc="rad/s")
     preset: str = field_("paper_plus", choices=AIRFRAME_PRESETS,
                          doc="rotor layout: paper_plus | quad_x | quad_plus | hexa_x (PX4 rotor order) | "
-                             "hummingbird (RotorPy's vehicle) | custom (rotors)")
+                             "hummingbird (RotorPy's vehicle) | rotorpy_hummingbird (the same, RotorPy's rotor "
+                             "order: its PX4Multirotor) | custom (rotors)")
     rotors: tuple[RotorConfig, ...] = field_((), doc="preset custom: 1..8 rotors in output order (PX4 CA_ROTORn_*)")
 
     def validate(self) -> None:
@@ -118,7 +130,7 @@ class AirframeConfig:
     @staticmethod
     def preset_defaults(data: dict) -> dict:
         """Values a whole-vehicle preset gives the keys `data` does not set (schema.build calls it)."""
-        if data.get("preset") == "hummingbird":
+        if data.get("preset") in ("hummingbird", "rotorpy_hummingbird"):
             return dict(HUMMINGBIRD_AIRFRAME)
         return {}
 
@@ -127,6 +139,8 @@ class AirframeConfig:
         ct_full = self.thrust_coeff * self.rotor_speed_max ** 2
         if self.preset == "hummingbird":
             return hummingbird_geometry()
+        if self.preset == "rotorpy_hummingbird":
+            return hummingbird_geometry(order=ROTORPY_ORDER)
         if self.preset == "custom":
             return Geometry(tuple(Rotor(r.position, ct_full if r.ct is None else r.ct, r.km, r.axis)
                                   for r in self.rotors))
@@ -137,6 +151,10 @@ class AirframeConfig:
         return Airframe(self.inertia, self.drag, self.rotor_inertia, self.residual_rotor_speed, self.mass,
                         self.arm_length, self.thrust_coeff, self.yaw_ratio, self.rotor_speed_min,
                         self.rotor_speed_max, geometry=self.geometry())
+
+
+#: controller.kinematics values (AttctlConfig.kinematics() resolves `auto`).
+KINEMATICS = ("auto", "paper", "euler")
 
 
 @dataclass(frozen=True)
@@ -151,9 +169,11 @@ class ControllerConfig:
                                        doc="SNFTBSC: ω_o of the disturbance observer, rad/s (0 = off)")
     signed_drag: bool | None = field_(None, doc="drag model in f_ξ: k·ω|ω| (true) or k·ω² as printed (false); "
                                                 "null: printed with paper kinematics, signed with euler")
-    kinematics: str = field_("paper", choices=("paper", "euler"),
+    kinematics: str = field_("auto", choices=KINEMATICS,
                              doc="paper: body rates taken as Euler rates (p = φ̇, as the paper does) | "
-                                 "euler: η̇ = W(η) ω and the torque mapped through the rigid-body kinematics")
+                                 "euler: η̇ = W(η) ω and the torque mapped through the rigid-body kinematics | "
+                                 "auto: paper over attctl's UDP sim link (our SITL's paper plant), euler over "
+                                 "PX4's simulator interface (links.sim: tcp:..., a rigid-body plant)")
     rate_hz: float = field_(1000.0, lo=250.0, hi=2000.0, doc="control rate, Hz")
     lockstep: bool = field_(True, doc="tick on the SITL's state messages (sim time)")
     realtime_priority: int = field_(0, lo=0, hi=99, doc="SCHED_FIFO priority, 0 = off")
@@ -374,8 +394,22 @@ class AttctlConfig:
     telemetry: TelemetryConfig = field_(TelemetryConfig())
     record: RecordConfig = field_(RecordConfig())
     params: ParamsConfig = field_(ParamsConfig())
+    estimator: EstimatorConfig = field_(EstimatorConfig())
+
+    def kinematics(self) -> str:
+        """controller.kinematics resolved: `auto` is `euler` over PX4's simulator interface (links.sim tcp:...: an
+        outside simulator models a rigid body, whose p, q, r are body rates) and `paper` over attctl's UDP link
+        (our SITL, whose default plant is the paper's model: p, q, r as Euler rates)."""
+        k = self.controller.kinematics
+        if k != "auto":
+            return k
+        return "euler" if self.links.sim.strip().startswith("tcp:") else "paper"
 
     def validate(self) -> None:
+        if self.estimator.kind == "ahrs" and not self.links.sim.strip().startswith("tcp:"):
+            raise ValueError(f"estimator.kind: ahrs needs the IMU of PX4's simulator interface (links.sim: "
+                             f"tcp:HOST:PORT); links.sim {self.links.sim!r} is attctl's UDP link, which carries "
+                             "no IMU")
         n = self.airframe.geometry().n
         failed = set(self.controller.failed_rotors)
         if any(i > n for i in failed):

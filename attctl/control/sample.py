@@ -6,6 +6,11 @@ airframe's rotor count), the Zenoh `state` document
 (`state_doc`) and its JSON schema (`state_schema`, used by attctl.telemetry.schemas), and the columns the
 demo reads back. Pure: no I/O.
 
+With `estimator.kind: ahrs` the attitude flown on is the AHRS estimate and the sample carries `truth`: the fields
+marked `estimator` (the ground-truth attitude, the estimate's error) are then in the Zenoh document and the CSV
+record (`RecordLayout(..., estimator=True)`); with `truth` (the default) they are absent and every output is as
+before. The ULog topics carry the default fields only.
+
 Torques: `torque_cmd` is what the law demands (N·m), `torque_applied` what the rotor speeds realise after
 the eq. (4) allocation and its saturation. The Zenoh `state` document also carries `torque` (= torque_cmd),
 the key's name before this table; it is kept for one release (README, telemetry section).
@@ -13,23 +18,27 @@ the key's name before this table; it is kept for one release (README, telemetry 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from attctl.control.commander import Status
 from attctl.control.controller import TickOutput
+from attctl.control.estimator import attitude_error
 from attctl.core.geometry import MAX_ROTORS
 
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_NAN3: Vec3 = (math.nan, math.nan, math.nan)  # the truth of a sample without one (before the first state)
 _AXES = ("roll", "pitch", "yaw")
 
 
 class TickSample(NamedTuple):
     """One tick, as a value: control time t (s), tick counter, law, the status after the tick, the vehicle
     state flown on (attitude rad, body rates rad/s; zeros without one), the controller's output, and the
-    monotonic time (s) that state was received (None: no state yet)."""
+    monotonic time (s) that state was received (None: no state yet); `truth`: with an attitude estimator, the
+    ground-truth attitude (rad) beside the estimate in `attitude` (None: flown on the reported attitude)."""
 
     t: float
     seq: int
@@ -39,6 +48,7 @@ class TickSample(NamedTuple):
     rates: Vec3
     out: TickOutput
     state_received: float | None
+    truth: Vec3 | None = None
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,7 @@ class Field:
     kind: str  # "number" | "integer" | "boolean" | "string" | "vector"
     size: int = 0  # vector length
     columns: tuple[str, ...] = ()
+    estimator: bool = False  # only with an attitude estimator (the sample's `truth` set)
 
 
 #: Vector fields whose size is the airframe's rotor count have size ROTORS; their one column entry is a
@@ -99,12 +110,21 @@ FIELDS: tuple[Field, ...] = (
           lambda s: s.out.rotor_speed, "vector", ROTORS, ("w",)),
     Field("saturated", "", "the allocation gave up part of the demand this tick", "allocation",
           lambda s: s.out.saturated, "boolean", columns=("saturated",)),
+    Field("attitude_truth", "rad", "ground-truth attitude [φ, θ, ψ] while `attitude` is the AHRS estimate",
+          "HIL_STATE_QUATERNION (estimator.kind ahrs)", lambda s: s.truth or _NAN3, "vector", 3,
+          ("roll_truth", "pitch_truth", "yaw_truth"), estimator=True),
+    Field("estimate_error", "rad", "angle of the rotation from the true attitude to the estimate",
+          "AHRS vs HIL_STATE_QUATERNION", lambda s: attitude_error(s.attitude, s.truth), "number",
+          columns=("estimate_error",), estimator=True),
 )
 FIELD = {f.name: f for f in FIELDS}
 
-#: State-record fields in column order.
-RECORD_FIELDS = tuple(f for f in FIELDS if f.columns)
+#: State-record fields in column order (the default record: without the estimator's fields).
+RECORD_FIELDS = tuple(f for f in FIELDS if f.columns and not f.estimator)
+#: The estimator's fields, appended to the record with `estimator.kind: ahrs`.
+ESTIMATOR_FIELDS = tuple(f for f in FIELDS if f.estimator)
 
+_DEFAULT_FIELDS = tuple(f for f in FIELDS if not f.estimator)
 _FORMATS = {"number": "%.9g", "integer": "%d", "boolean": "%d", "string": "%s"}
 
 
@@ -114,15 +134,17 @@ def record_columns(f: Field, n_rotors: int) -> tuple[str, ...]:
 
 
 class RecordLayout:
-    """The state record's columns for an airframe of `n_rotors` rotors (w1..wn): `header()`, `row(sample)`."""
+    """The state record's columns for an airframe of `n_rotors` rotors (w1..wn): `header()`, `row(sample)`;
+    `estimator`: the estimator's columns too (roll_truth.., estimate_error; every sample must carry `truth`)."""
 
-    def __init__(self, n_rotors: int = 4) -> None:
+    def __init__(self, n_rotors: int = 4, estimator: bool = False) -> None:
         self.n_rotors = n_rotors
-        self.columns: tuple[str, ...] = tuple(c for f in RECORD_FIELDS for c in record_columns(f, n_rotors))
+        fields = RECORD_FIELDS + ESTIMATOR_FIELDS if estimator else RECORD_FIELDS
+        self.columns: tuple[str, ...] = tuple(c for f in fields for c in record_columns(f, n_rotors))
         self._row = ",".join(",".join(["%.9g"] * len(record_columns(f, n_rotors))) if f.kind == "vector"
-                             else _FORMATS[f.kind] for f in RECORD_FIELDS) + "\n"
-        self._vector = tuple(f.kind == "vector" for f in RECORD_FIELDS)
-        self._getters = tuple(f.get for f in RECORD_FIELDS)
+                             else _FORMATS[f.kind] for f in fields) + "\n"
+        self._vector = tuple(f.kind == "vector" for f in fields)
+        self._getters = tuple(f.get for f in fields)
 
     def header(self) -> str:
         """The header line (no newline)."""
@@ -140,10 +162,10 @@ class RecordLayout:
 
 
 def state_doc(s: TickSample) -> dict[str, Any]:
-    """The Zenoh `state` document of `s`: every field of FIELDS, `torque` (= torque_cmd, kept for one
-    release) and, for the laws it applies to, `lyapunov`."""
+    """The Zenoh `state` document of `s`: every field of FIELDS (the estimator's only when `s` has a truth),
+    `torque` (= torque_cmd, kept for one release) and, for the laws it applies to, `lyapunov`."""
     doc: dict[str, Any] = {}
-    for f in FIELDS:
+    for f in FIELDS if s.truth is not None else _DEFAULT_FIELDS:
         v = f.get(s)
         doc[f.name] = list(v) if f.kind == "vector" else v
     doc["torque"] = doc["torque_cmd"]
@@ -173,6 +195,6 @@ def state_schema() -> dict[str, dict]:
 
 
 def idle_sample(t: float, law: str, status: Status, n_rotors: int = 4) -> TickSample:
-    """A sample before any tick (the reporter's first `last`) of an airframe of `n_rotors` rotors."""
+    """A sample before any tick (the reporter's first `last`) of an airframe of `n_rotors` rotors (no truth)."""
     zero = (0.0,) * n_rotors
     return TickSample(t, 0, law, status, _ZERO3, _ZERO3, TickOutput(rotor_speed=zero, controls=zero), None)

@@ -5,18 +5,35 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One IMU reading (PX4's HIL_SENSOR), body FRD, SI: t_us its stamp (µs, the sim clock), gyro rad/s,
+    accel the specific force m/s² ((0, 0, −g) level at rest), mag gauss (None: no magnetometer in it)."""
+
+    t_us: int
+    gyro: Vec3
+    accel: Vec3
+    mag: Vec3 | None = None
+
 
 @dataclass(slots=True)
 class VehicleState:
     """Newest valid vehicle state: t (s, vehicle clock), angles (φ, θ, ψ) rad, body rates (p, q, r)
     rad/s, received (monotonic s), t_us the vehicle time stamp exactly as sent (µs), which every
-    HIL_ACTUATOR_CONTROLS answering this state must carry."""
+    HIL_ACTUATOR_CONTROLS answering this state must carry. `imu`: the IMU sample it came with (PX4's simulator
+    interface; None on attctl's UDP link); `truth`: with `estimator.kind: ahrs`, the simulator's ground-truth
+    attitude (rad) while `angles` is the estimate (attctl.control.estimator)."""
 
     t: float
     angles: tuple[float, float, float]
     rates: tuple[float, float, float]
     received: float
     t_us: int
+    imu: ImuSample | None = None
+    truth: Vec3 | None = None
 
 
 @dataclass(slots=True)

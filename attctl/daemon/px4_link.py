@@ -16,7 +16,9 @@ together, in either order; one step older when it sends the quaternion later in 
 counted as `sim_attitude_stale`), the body rates from the HIL_SENSOR gyro (`links.sim_rates: sensor`, the
 default) or from HIL_STATE_QUATERNION (`state`). A HIL_SENSOR before any HIL_STATE_QUATERNION has no
 attitude: it comes out as a RejectedState (answered idle, as every refused state is). The sensor's time
-steps are the control period (attctl.daemon.tick: a step ≤ 0 or > 100 ms is refused).
+steps are the control period (attctl.daemon.tick: a step ≤ 0 or > 100 ms is refused). Each state carries the
+HIL_SENSOR's IMU (`imu_sample`: gyro, accelerometer, magnetometer in body FRD, SI, with its µs stamp) for the
+tick's attitude estimator (`estimator.kind: ahrs`, attctl.control.estimator); the attitude above stays the truth.
 
 Out: `HIL_ACTUATOR_CONTROLS` exactly as on the UDP link (controls[i] = Ω_i/Ω_max in the airframe's output
 order, LOCKSTEP flag, time_usec = the HIL_SENSOR's) and our HEARTBEAT. The TCP link is not signed (PX4's
@@ -32,7 +34,7 @@ import math
 from collections.abc import Callable
 
 from attctl.control.events import EventSink, Severity
-from attctl.control.vehicle import RejectedState, VehicleState
+from attctl.control.vehicle import ImuSample, RejectedState, VehicleState
 from attctl.core.angles import quat_to_euler_scalar
 from attctl.daemon.sim_link import SimLink
 from attctl.mavlink import codec as mio
@@ -41,6 +43,8 @@ from attctl.mavlink.tcp import FrameSplitter, TcpClient, TcpEndpoint, parse_sim_
 
 MAV = mio.MAV
 _GYRO = 0b111000  # HIL_SENSOR.fields_updated: xgyro, ygyro, zgyro
+_ACCEL = 0b111  # xacc, yacc, zacc
+_MAG = 0b111000000  # xmag, ymag, zmag
 _HSQ_INTERVAL_US = 5000.0  # PX4's request_hil_state_quaternion()
 
 
@@ -173,8 +177,8 @@ class Px4SimLink(SimLink):
         m = msgs[0]
         mt = m.get_type()
         if mt == "HIL_SENSOR":
-            return "s", (m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, 0, 0, 0, 0, 0, 0, 0,
-                         m.fields_updated, getattr(m, "id", 0))
+            return "s", (m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag, m.ymag, m.zmag,
+                         0, 0, 0, 0, m.fields_updated, getattr(m, "id", 0))
         if mt == "HIL_STATE_QUATERNION":
             return "q", (m.time_usec, *m.attitude_quaternion, m.rollspeed, m.pitchspeed, m.yawspeed)
         if mt != "HEARTBEAT":
@@ -242,7 +246,10 @@ class Px4SimLink(SimLink):
             rates = (float(s[4]), float(s[5]), float(s[6]))
         else:
             rates = tuple(float(v) for v in q[2])  # type: ignore[assignment]
-        return self._validated(ang, rates, t_us, now)  # type: ignore[arg-type]
+        st = self._validated(ang, rates, t_us, now)  # type: ignore[arg-type]
+        if isinstance(st, VehicleState):
+            st.imu = imu_sample(s)
+        return st
 
     # -- out -----------------------------------------------------------------------------------------------
 
@@ -258,6 +265,22 @@ class Px4SimLink(SimLink):
         self._hb_args = args
         typ, autopilot, base, custom, status = args
         self._send(now, self._pack_heartbeat(custom, typ, autopilot, base, status, 3))
+
+
+def imu_sample(s: tuple) -> ImuSample | None:
+    """The IMU of HIL_SENSOR values `s` (wire order; body FRD, SI: accel m/s², gyro rad/s, mag gauss) for the
+    attitude estimator: None without a finite gyro and accelerometer (fields_updated); mag None when it is not in
+    the message or not finite."""
+    upd = int(s[14])
+    if upd & (_GYRO | _ACCEL) != _GYRO | _ACCEL:
+        return None
+    gyro, accel = (float(s[4]), float(s[5]), float(s[6])), (float(s[1]), float(s[2]), float(s[3]))
+    if not all(map(math.isfinite, (*gyro, *accel))):
+        return None
+    mag = (float(s[7]), float(s[8]), float(s[9])) if upd & _MAG == _MAG else None
+    if mag is not None and not (all(map(math.isfinite, mag)) and any(mag)):
+        mag = None
+    return ImuSample(int(s[0]), gyro, accel, mag)  # type: ignore[arg-type]
 
 
 def make_sim_link(endpoint: str, sysid: int, compid: int, lockstep: bool, quat_tolerance: float, max_rate: float,

@@ -44,6 +44,7 @@ from attctl.config.schema import ConfigError
 from attctl.config.sections import AttctlConfig
 from attctl.control.commander import Commander
 from attctl.control.controller import AttitudeController
+from attctl.control.estimator import AhrsGains, AttitudeEstimator, load_fusion
 from attctl.control.events import EventSink, InjectedFault, Severity
 from attctl.control.vehicle import MAX_SIM_STEP_US
 from attctl.core.compiled.tick_kernel import load_kernel
@@ -78,7 +79,7 @@ SEVERITY_NAMES = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "war
 
 def _signed_drag(cfg: AttctlConfig) -> bool:
     c = cfg.controller
-    euler = c.kinematics == "euler"
+    euler = cfg.kinematics() == "euler"  # controller.kinematics, `auto` resolved by the sim link
     signed = euler if c.signed_drag is None else c.signed_drag
     if signed and not euler:
         raise ConfigError("controller.signed_drag: true needs controller.kinematics: euler (the paper laws "
@@ -93,6 +94,20 @@ def _signing_key(cfg: AttctlConfig) -> bytes | None:
         return signing_key_from_file(cfg.signing.key_file)
     except (OSError, ValueError) as exc:
         raise ConfigError(f"signing.key_file: {exc}") from exc
+
+
+def _estimator(cfg: AttctlConfig) -> AttitudeEstimator | None:
+    """The attitude estimator `estimator.kind` asks for (None: truth); ConfigError (exit 2) when the ahrs extra is
+    missing."""
+    e = cfg.estimator
+    if e.kind != "ahrs":
+        return None
+    try:
+        fusion = load_fusion()
+    except ImportError as exc:
+        raise ConfigError(str(exc)) from exc
+    return AttitudeEstimator(AhrsGains(e.gain, e.acceleration_rejection, e.magnetic_rejection, e.rejection_timeout,
+                                       e.gyroscope_range, e.magnetometer), fusion)
 
 
 class Daemon:
@@ -114,7 +129,7 @@ class Daemon:
         self.tlog_path = tlog or cfg.record.tlog
         self.events = EventSink(self._publish_event)
         live = LiveSettings.from_config(cfg)
-        controller = AttitudeController(cfg.airframe.model(), live, cfg.controller.kinematics, _signed_drag(cfg),
+        controller = AttitudeController(cfg.airframe.model(), live, cfg.kinematics(), _signed_drag(cfg),
                                         safety.idle_rotor_speed)
         self.gcs = GcsLinks((LinkSpec("gcs", links.gcs, links.gcs_local_port, "GCS link"),
                              LinkSpec("off", links.offboard, links.offboard_local_port, "offboard link")),
@@ -128,7 +143,8 @@ class Daemon:
         self.tick = Tick(commander, controller, self.sim, self.stats, self.params,
                          lockstep=cfg.controller.lockstep, rate_hz=cfg.controller.rate_hz,
                          lockstep_state_timeout=safety.lockstep_state_timeout,
-                         max_step_us=MAX_SIM_STEP_US if is_tcp(links.sim) else None)
+                         max_step_us=MAX_SIM_STEP_US if is_tcp(links.sim) else None,
+                         estimator=_estimator(cfg))
         start = clock()
         # the stream schedule runs on the stream clock: sim time in lockstep, from 0 (Reporter.stream_clock)
         scheduler = StreamScheduler(0.0 if cfg.controller.lockstep else start)
@@ -152,7 +168,8 @@ class Daemon:
                                  scheduler, self.stats,
                                  (self.sim.counters, self.receiver.counters, self.params.counters,
                                   self.tick.counters, controller.counters, self.logs.counters), start)
-        self.recorder = StateRecorder(cfg.record.state_file, controller.n_rotors) if cfg.record.state_file else None
+        self.recorder = (StateRecorder(cfg.record.state_file, controller.n_rotors, self.tick.estimator is not None)
+                         if cfg.record.state_file else None)
         self.tlog: mio.TlogWriter | None = None
         self.telemetry = None
         self.notifier = Notifier()

@@ -24,6 +24,7 @@ from typing import Protocol
 
 from attctl.control.commander import NO_CHANGE, Commander, Decision, Status
 from attctl.control.controller import AttitudeController, TickOutput
+from attctl.control.estimator import AttitudeEstimator
 from attctl.control.events import EventSink, InjectedFault, Notice, Result, Severity
 from attctl.control.sample import TickSample
 from attctl.control.setpoint import Setpoint
@@ -55,10 +56,13 @@ class Tick:
 
     def __init__(self, commander: Commander, controller: AttitudeController, sink: ControlsSink,
                  stats: LoopStats, source: SettingsSource, *, lockstep: bool, rate_hz: float,
-                 lockstep_state_timeout: float, max_step_us: int | None = None) -> None:
+                 lockstep_state_timeout: float, max_step_us: int | None = None,
+                 estimator: AttitudeEstimator | None = None) -> None:
         """`max_step_us`: lockstep on the simulator's own step (PX4's simulator interface: one pass per
         HIL_SENSOR, the control period measured from its time stamps, a step ≤ 0 or > max_step_us refused);
-        None: the step must be the control period (our SITL's UDP protocol)."""
+        None: the step must be the control period (our SITL's UDP protocol). `estimator` (`estimator.kind:
+        ahrs`): every state's attitude is estimated from its IMU sample (rates: the gyro), the truth kept beside
+        it for the record; None: the attitude as the vehicle reports it."""
         self.commander = commander
         self.controller = controller
         self.sink = sink
@@ -69,6 +73,7 @@ class Tick:
         self.period_us = int(round(1e6 / rate_hz))
         self.lockstep_state_timeout = lockstep_state_timeout
         self.max_step_us = max_step_us
+        self.estimator = estimator
         self.counters: Counter[str] = Counter()
         self.state: VehicleState | None = None
         self.setpoint: Setpoint | None = None
@@ -197,8 +202,8 @@ class Tick:
         status = self._status if self._status is not None else self.status()
         # tuple.__new__: the sample without NamedTuple's Python-level __new__ (one call less per tick)
         if st is None:
-            return _new(TickSample, (t, self.seq, live.law, status, _ZERO3, _ZERO3, out, None))
-        return _new(TickSample, (t, self.seq, live.law, status, st.angles, st.rates, out, st.received))
+            return _new(TickSample, (t, self.seq, live.law, status, _ZERO3, _ZERO3, out, None, None))
+        return _new(TickSample, (t, self.seq, live.law, status, st.angles, st.rates, out, st.received, st.truth))
 
     def _timed(self, now: float, t: float, t_us: int) -> TickSample:
         """`step`, its compute time (µs) into the loop statistics."""
@@ -212,7 +217,8 @@ class Tick:
         Lockstep: its time step is checked and a pass runs on it; a refused one raises the `state_rejected`
         failsafe and is answered with idle rotors stamped with its own time, so the vehicle keeps stepping;
         the next valid state clears the failsafe. A resent state (its stamp again) gets the same answer again
-        and no pass (None)."""
+        and no pass (None). With an estimator the state's attitude is first replaced by the estimate."""
+        st = self._estimated(st, now)
         if isinstance(st, RejectedState):
             if not self.lockstep:
                 return None
@@ -252,6 +258,25 @@ class Tick:
         sample = self.step(now, st.t, st.t_us)
         self.stats.compute.add((time.perf_counter() - p0) * 1e6)
         return sample
+
+    def _estimated(self, st: VehicleState | RejectedState, now: float) -> VehicleState | RejectedState:
+        """With an estimator: `st` flown on the AHRS estimate from its IMU sample (rates from the gyro, body FRD),
+        `truth` = the attitude reported; a RejectedState (counted, said) when it has no usable IMU sample or the
+        estimate is not finite. Without one (or for a refused state): `st` as it is."""
+        est = self.estimator
+        if est is None or isinstance(st, RejectedState):
+            return st
+        imu = st.imu
+        if imu is not None:
+            est.configure_from(self.source.live)
+            e = est.update(imu, st.angles).angles  # the simulator's attitude: used only to align (estimator)
+            if all(-4.0 < v < 4.0 for v in e):  # finite (NaN fails); Euler angles are within ±π
+                return VehicleState(st.t, e, imu.gyro, st.received, st.t_us, imu, st.angles)
+            est.reset()
+        self.counters["estimator_rejected"] += 1
+        self.events.emit(now, "estimator.kind ahrs: state refused (no finite HIL_SENSOR gyro + accelerometer, or a "
+                              "non-finite estimate): answered idle", Severity.WARNING, key="est_rej", min_interval=2.0)
+        return RejectedState(st.t_us, st.received)
 
     def _mismatch(self, now: float, dt_us: int) -> None:
         """A lockstep step that is not the control period: the `sim_step_mismatch` failsafe after three in a row."""

@@ -200,10 +200,14 @@ HUMMINGBIRD = _rotorpy_hummingbird()
 
 #: PX4 quad-X index i ← RotorPy rotor HUMMINGBIRD_PX4_ORDER[i] (0-based: 1 is RotorPy's r2).
 HUMMINGBIRD_PX4_ORDER = (1, 3, 0, 2)
+#: RotorPy's own rotor order r1..r4 (what its PX4Multirotor takes `HIL_ACTUATOR_CONTROLS.controls[i]` as).
+ROTORPY_ORDER = (0, 1, 2, 3)
 
 
-def hummingbird_geometry(params: RotorPyQuadParams = HUMMINGBIRD) -> Geometry:
-    """RotorPy's Hummingbird as a `Geometry` in PX4's quad-X order, body FRD.
+def hummingbird_geometry(params: RotorPyQuadParams = HUMMINGBIRD,
+                         order: Sequence[int] = HUMMINGBIRD_PX4_ORDER) -> Geometry:
+    """RotorPy's Hummingbird as a `Geometry` in PX4's quad-X order (or output i ← RotorPy rotor `order[i]`,
+    e.g. ROTORPY_ORDER: r1 front-left, r2 front-right, r3 rear-right, r4 rear-left), body FRD.
 
     FLU → FRD: (x, y, z) → (x, −y, −z). RotorPy's rotors (FLU) are r1 (+d/√2, +d/√2) front-left,
     r2 (+, −) front-right, r3 (−, −) rear-right, r4 (−, +) rear-left, rotor_dir (1, −1, 1, −1). A yaw
@@ -217,7 +221,9 @@ def hummingbird_geometry(params: RotorPyQuadParams = HUMMINGBIRD) -> Geometry:
     k = params.k_m / params.k_eta
     ct = params.k_eta * params.rotor_speed_max**2
     rotors = []
-    for j in HUMMINGBIRD_PX4_ORDER:
+    if sorted(order) != [0, 1, 2, 3]:
+        raise ValueError(f"order {tuple(order)}: a permutation of RotorPy's rotors 0..3 expected")
+    for j in order:
         x, y, z = params.rotor_positions_flu[j]
         rotors.append(Rotor((x, -y, -z), ct, -params.rotor_directions[j] * k))
     return Geometry(tuple(rotors))

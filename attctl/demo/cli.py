@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import importlib.util
 import json
 import math
 import os
@@ -16,8 +17,11 @@ from pathlib import Path
 from attctl.config.schema import ConfigError, load_config
 from attctl.config.sections import AIRFRAME_PRESETS, AttctlConfig
 from attctl.core.registry import LAW_NAMES
-from attctl.demo.orchestration import DemoError, Interrupted, SignalGate, fly
+from attctl.demo.orchestration import ROTORPY_DT, DemoError, Interrupted, SignalGate, fly
 from attctl.demo.report import metrics_document, plot_flights, summary_table
+
+#: `--plant` values: attctl's own SITL, or RotorPy's PX4Multirotor (sitl/rotorpy_plant.py).
+PLANTS = ("attctl", "rotorpy")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,6 +54,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a daemon config key, e.g. --set controller.k1=3")
     p.add_argument("--sitl-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a SITL config key, e.g. --sitl-set faults.noise.angle_std=[0.01,0.01,0.01]")
+    p.add_argument("--plant", choices=PLANTS, default="attctl",
+                   help="the vehicle: attctl (attctl sitl, the paper's model; default) | rotorpy (RotorPy's "
+                        "PX4Multirotor Hummingbird over PX4's simulator interface, aerodynamics and motor lag on; "
+                        "pip install 'attctl[rotorpy]')")
     p.add_argument("--no-plots", action="store_true", help="write metrics.json only")
     return p
 
@@ -68,6 +76,7 @@ def _check_args(args: argparse.Namespace) -> AttctlConfig:
             raise ConfigError(f"--gcs: {exc}") from exc
         if ep.host not in ("127.0.0.1", "localhost", "::1"):
             raise ConfigError(f"--gcs: {args.gcs!r}: the demo talks to loopback only (127.0.0.1)")
+    _plant_args(args)
     if args.airframe:  # one airframe for both sides: before the user's own --set / --sitl-set
         args.set = [f"airframe.preset={args.airframe}", *args.set]
         args.sitl_set = [f"airframe.preset={args.airframe}", *args.sitl_set]
@@ -76,12 +85,31 @@ def _check_args(args: argparse.Namespace) -> AttctlConfig:
         args.set = [*args.set, f"controller.failed_rotors=[{n}]"]
         args.sitl_set = [*args.sitl_set, f"faults.rotor.index={n}", "faults.rotor.efficiency=0"]
     # The daemon's config as the demo will run it: errors here name the key, before anything starts.
-    cfg = load_config(AttctlConfig, args.config, ["mode=TRAJECTORY", *args.set])
+    sim = ["links.sim=tcp:127.0.0.1:4560"] if args.plant == "rotorpy" else []  # the link kind the daemon gets
+    cfg = load_config(AttctlConfig, args.config, ["mode=TRAJECTORY", *sim, *args.set])
     if args.sitl_set:
         for item in args.sitl_set:
             if "=" not in item:
                 raise ConfigError(f"--sitl-set {item!r}: expected KEY=VALUE")
     return cfg
+
+
+def _plant_args(args: argparse.Namespace) -> None:
+    """The daemon's settings the plant asks for, before the user's own --set: a rigid body (`--plant rotorpy`, or
+    `--sitl-set plant.model=rigid_body`) flies `controller.kinematics: euler` (its p, q, r are body rates; `auto`
+    would resolve to paper over our SITL's UDP link); RotorPy's airframe is `rotorpy_hummingbird` (its rotor order)."""
+    if args.plant != "rotorpy":
+        if any(item.replace(" ", "") == "plant.model=rigid_body" for item in args.sitl_set):
+            args.set = ["controller.kinematics=euler", *args.set]
+        return
+    for flag, given in (("--realtime", args.realtime), ("--vehicles", args.vehicles != 1),
+                        ("--airframe", args.airframe), ("--rotor-failure", args.rotor_failure is not None),
+                        ("--sitl-set", args.sitl_set)):
+        if given:
+            raise ConfigError(f"{flag}: not with --plant rotorpy (one RotorPy Hummingbird in lockstep)")
+    if importlib.util.find_spec("rotorpy") is None:
+        raise ConfigError("--plant rotorpy: RotorPy is not installed: pip install 'attctl[rotorpy]'")
+    args.set = ["airframe.preset=rotorpy_hummingbird", *args.set]
 
 
 @contextlib.contextmanager
@@ -111,7 +139,7 @@ def _own_out_dir(out: Path) -> Iterator[bool]:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     cfg = _check_args(args)  # ConfigError → exit 2 (attctl.cli)
-    args.rate_hz = cfg.controller.rate_hz
+    args.rate_hz = 1.0 / ROTORPY_DT if args.plant == "rotorpy" else cfg.controller.rate_hz  # the tick's rate
     plots = not args.no_plots
     if plots:
         try:
@@ -134,6 +162,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args, cfg, out, plots)
 
 
+def _plant_doc(args: argparse.Namespace, cfg: AttctlConfig) -> dict:
+    """metrics.json's "plant": which vehicle flew, and the kinematics the daemon's laws used."""
+    if args.plant == "rotorpy":
+        return {"name": "rotorpy", "model": "RotorPy 3.0.0 PX4Multirotor, AscTec Hummingbird, aerodynamics and motor "
+                                            "lag on", "link": "PX4 simulator interface (tcp)", "dt": ROTORPY_DT,
+                "kinematics": cfg.kinematics()}
+    model = next((i.split("=", 1)[1].strip() for i in args.sitl_set[::-1] if i.startswith("plant.model=")), "paper")
+    return {"name": "attctl", "model": model, "link": "attctl UDP", "dt": 1.0 / args.rate_hz,
+            "kinematics": cfg.kinematics()}
+
+
 def _run(args: argparse.Namespace, cfg: AttctlConfig, out: Path, plots: bool) -> int:
     laws = list(LAW_NAMES) if args.law == "all" else [args.law]
     per_sim_s = 1.0 if args.realtime else 10.0  # generous wall seconds per sim second (lockstep is faster)
@@ -153,6 +192,7 @@ def _run(args: argparse.Namespace, cfg: AttctlConfig, out: Path, plots: bool) ->
     doc = metrics_document(flights, 1.0 / args.rate_hz, args.duration, args.realtime)
     doc["airframe"] = {"preset": cfg.airframe.preset, "rotors": cfg.airframe.geometry().n,
                        "failed_rotors": sorted(set(cfg.controller.failed_rotors))}
+    doc["plant"] = _plant_doc(args, cfg)
     doc["wall_s"] = wall_total
     (out / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     files = [out / "metrics.json"]

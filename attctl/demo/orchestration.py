@@ -119,9 +119,29 @@ def _suffix(args: argparse.Namespace, law: str, sysid: int) -> str:
     return law if args.vehicles == 1 else f"{law}_v{sysid}"
 
 
+#: `--plant rotorpy`: RotorPy's step (s): PX4's Gazebo rate; over PX4's interface the daemon's period follows it.
+ROTORPY_DT = 0.004
+
+
+def rotorpy_child(args: argparse.Namespace, law: str, sysid: int, out: Path) -> procs.Child:
+    """RotorPy's PX4Multirotor (`python -m sitl.rotorpy_plant`, aerodynamics and motor lag on) on an OS-chosen TCP
+    port, from the paper's x(0), for `--duration` s of sim time; each answer waited for up to 1 s (strict
+    lockstep: the figures do not depend on the machine's load; RotorPy's own wait is 10 ms)."""
+    from sitl.plant import PAPER_X0
+
+    x0 = [f"{v:.6f}" for v in PAPER_X0]
+    argv = procs.python_argv("sitl.rotorpy_plant", "--port", "0", "--dt", repr(ROTORPY_DT),
+                             "--duration", f"{args.duration:g}", "--attitude", *x0[:3], "--rates", *x0[3:],
+                             "--answer-timeout", "1", "--give-up", f"{STALL_TIMEOUT:g}")
+    return procs.Child(f"RotorPy plant (vehicle {sysid})", argv, out / "logs" / f"sitl_{_suffix(args, law, sysid)}.log")
+
+
 def sitl_child(args: argparse.Namespace, law: str, sysid: int, out: Path) -> procs.Child:
     """`attctl sitl` of vehicle `sysid` on an OS-chosen port, stepping at the control period, from the paper's
-    initial state (section IV: the trajectories the demo flies start there; the SITL's own default is at rest)."""
+    initial state (section IV: the trajectories the demo flies start there; the SITL's own default is at rest).
+    With `--plant rotorpy`: RotorPy's plant instead (`rotorpy_child`)."""
+    if getattr(args, "plant", "attctl") == "rotorpy":
+        return rotorpy_child(args, law, sysid, out)
     sets: list[tuple[str, object]] = [("sim.port", 0), ("sim.sysid", sysid), ("sim.status_period", 0),
                                       ("sim.dt", repr(1.0 / args.rate_hz)),  # = the control period
                                       ("initial.preset", "paper")]
@@ -146,6 +166,7 @@ def daemon_child(args: argparse.Namespace, v: VehiclePair, out: Path, wall_limit
     else:
         keep.append(procs.udp_socket())
         gcs = f"udpout:127.0.0.1:{procs.port_of(keep[-1])}"
+    scheme = "tcp" if getattr(args, "plant", "attctl") == "rotorpy" else "udpout"
     argv = procs.python_argv("attctl", "run")
     if args.config:
         argv += ["-c", str(args.config)]
@@ -157,7 +178,7 @@ def daemon_child(args: argparse.Namespace, v: VehiclePair, out: Path, wall_limit
         ("controller.law", v.law),
         ("controller.lockstep", "false" if args.realtime else "true"),
         ("links.sysid", v.sysid),
-        ("links.sim", f"udpout:127.0.0.1:{v.sim_port}"),
+        ("links.sim", f"{scheme}:127.0.0.1:{v.sim_port}"),  # tcp: PX4's simulator interface (RotorPy)
         ("links.gcs", gcs),
         ("links.gcs_local_port", 0),
         ("links.offboard", f"udpout:127.0.0.1:{procs.port_of(keep[0])}"),

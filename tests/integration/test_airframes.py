@@ -31,7 +31,7 @@ def _fly(preset: str, law: str, mode: str, seconds: float, sitl_sets: tuple[str,
     """(per tick: t, |z1| per axis, saturated), the vehicle at the end."""
     cfg = load_config(AttctlConfig, None, [f"airframe.preset={preset}", f"controller.law={law}", *ctl_sets])
     scfg = load_config(SitlConfig, None, [f"airframe.preset={preset}", *sitl_sets])
-    ctl = AttitudeController(cfg.airframe.model(), LiveSettings.from_config(cfg), cfg.controller.kinematics)
+    ctl = AttitudeController(cfg.airframe.model(), LiveSettings.from_config(cfg), cfg.kinematics())
     veh = Vehicle(scfg)
     rows = []
     o = veh.observe()

@@ -41,7 +41,7 @@ def _pair(*sets: str) -> tuple[AttitudeController, AttitudeController, LiveSetti
     ctls, lives = [], []
     for kernel in (None, KERNEL):
         live = LiveSettings.from_config(cfg)
-        ctl = AttitudeController(cfg.airframe.model(), live, cfg.controller.kinematics,
+        ctl = AttitudeController(cfg.airframe.model(), live, cfg.kinematics(),
                                  idle_rotor_speed=cfg.safety.idle_rotor_speed)
         ctl.use_kernel(kernel)
         ctls.append(ctl)

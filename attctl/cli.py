@@ -25,6 +25,7 @@ DELEGATED = {
     "montecarlo": ("sitl.montecarlo.cli", "vectorised Monte Carlo robustness study"),
     "demo": ("attctl.demo.cli", "the main job: SITL + daemon in lockstep flying the paper's trajectories"),
     "bench": ("attctl.bench.cli", "performance figures"),
+    "ros2": ("attctl.ros2.cli", "ROS 2 bridge node: telemetry as ROS 2 messages, setpoints/arming/modes/gains in"),
 }
 
 

@@ -21,6 +21,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -352,3 +353,13 @@ def crc32part_reference(data: bytes, crc: int) -> int:
         for _ in range(8):
             crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
     return crc
+
+
+def wait_until(cond: Callable[[], bool], timeout: float = 10.0, poll: float = 0.01) -> bool:
+    """Poll `cond` every `poll` s until it holds (True) or `timeout` s have passed (its last value)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(poll)
+    return cond()

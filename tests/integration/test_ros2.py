@@ -20,13 +20,12 @@ import os
 import re
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from ros2_peer import STEP_ROLL
-from testkit import ROOT, Harness, read_state
+from testkit import ROOT, Harness, read_state, wait_until
 
 from attctl import procs
 from attctl.ros2 import frames
@@ -111,15 +110,6 @@ class Record:
     def at(self, t_ns: int, *names: str) -> list[float]:
         i = self.row(t_ns)
         return [self.cols[n][i] for n in names]
-
-
-def wait_until(cond: Callable[[], bool], timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
 
 
 def close(a: tuple | list, b: tuple | list, tol: float) -> bool:

@@ -14,14 +14,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
-from testkit import Harness, LateTcpListener, refusing_tcp_socket, zenoh_endpoint
+from testkit import Harness, LateTcpListener, refusing_tcp_socket, wait_until, zenoh_endpoint
 
 from attctl import telemetry as tm
 from attctl.telemetry import Telemetry, TelemetrySettings
@@ -48,15 +48,6 @@ def bound(tel: Telemetry) -> str:
     [ep] = [loc for loc in tel.endpoints["listen"] if loc.startswith("tcp/127.0.0.1:")]
     assert int(ep.rsplit(":", 1)[1]) > 0, ep
     return ep
-
-
-def wait_for(cond: Callable[[], bool], timeout: float = 10.0, poll: float = 0.02) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(poll)
-    return cond()
 
 
 class Sink:
@@ -109,7 +100,7 @@ def connect_probe(tel: Telemetry, sink: Sink, timeout: float = 10.0) -> None:
         tel.publish_event("probe")
         return bool(sink.of(key))
 
-    assert wait_for(got, timeout, poll=0.05), "subscriber never connected"
+    assert wait_until(got, timeout, poll=0.05), "subscriber never connected"
 
 
 def check_state(p: dict) -> None:
@@ -141,7 +132,7 @@ def test_state_decimated_to_state_hz_with_every_field_typed(closer: list) -> Non
     for k in range(1000):
         t = 10.0 + k * dt
         tel.publish_state(t, make_sample(t, k))
-    assert wait_for(lambda: len(sink.of("attctl/7/state")) >= 50, 10.0)
+    assert wait_until(lambda: len(sink.of("attctl/7/state")) >= 50, 10.0)
     time.sleep(0.2)
     states = sink.of("attctl/7/state")
     assert len(states) == 50
@@ -169,7 +160,7 @@ def test_every_call_when_state_hz_zero_and_time_reset(closer: list) -> None:
     connect_probe(tel, sink)
     for k in range(30):
         tel.publish_state(k * 1e-3, make_sample(k * 1e-3, k))
-    assert wait_for(lambda: len(sink.of("attctl/3/state")) >= 30)
+    assert wait_until(lambda: len(sink.of("attctl/3/state")) >= 30)
     assert [s["seq"] for s in sink.of("attctl/3/state")] == list(range(30))
 
     # decimated publisher: sim time restarting (a new run) resynchronises instead of going silent
@@ -181,7 +172,7 @@ def test_every_call_when_state_hz_zero_and_time_reset(closer: list) -> None:
     connect_probe(tel2, sink)
     for t, seq in [(5.0, 0), (5.05, 1), (5.1, 2), (0.0, 3), (0.05, 4), (0.1, 5), (float("nan"), 6)]:
         tel2.publish_state(t, make_sample(t, seq))
-    assert wait_for(lambda: len(sink.of("attctl/4/state")) >= 4)
+    assert wait_until(lambda: len(sink.of("attctl/4/state")) >= 4)
     time.sleep(0.2)
     assert [s["seq"] for s in sink.of("attctl/4/state")] == [0, 2, 3, 5]
 
@@ -207,7 +198,7 @@ def test_loop_status_events_truth_and_config_query(closer: list) -> None:
     tel.publish_event("setpoint lost: holding level attitude", "warning")
     sitl.publish("truth", {"t": 1.0, "attitude": np.array([0.0, 0.1, 0.2])})
 
-    assert wait_for(lambda: sink.of("attctl/2/loop") and sink.of("attctl/2/status")
+    assert wait_until(lambda: sink.of("attctl/2/loop") and sink.of("attctl/2/status")
                     and len(sink.of("attctl/2/events")) >= 2 and sink.of("sitl/2/truth"))
     got_loop = sink.of("attctl/2/loop")[0]
     assert got_loop["ticks"] == 1000 and got_loop["compute_us"] == {"p50": 30.0, "p99": 55.0, "max": None}
@@ -298,13 +289,13 @@ def test_session_failure_at_runtime_turns_telemetry_off(closer: list) -> None:
     hub.close()  # the peer it connected through vanishes: publishing goes on, nothing raises
     for k in range(100):
         tel.publish_state(k * 1e-3, make_sample(k * 1e-3, k))
-    assert wait_for(lambda: tel.stats()["published"] >= 100)
+    assert wait_until(lambda: tel.stats()["published"] >= 100)
     assert tel.active and tel.stats()["errors"] == 0
 
     tel._session.close()  # the session itself dies under the publisher
     for k in range(100):
         tel.publish_state(1.0 + k * 1e-3, make_sample(1.0, k))
-    assert wait_for(lambda: not tel.active)
+    assert wait_until(lambda: not tel.active)
     assert any(m.startswith("telemetry off:") for m in logs)
     tel.publish_state(2.0, make_sample(2.0, 0))
     tel.publish_event("still fine")
@@ -325,7 +316,7 @@ def test_close_is_idempotent_bounded_and_flushes() -> None:
         assert tel.stats()["published"] + tel.stats()["dropped"] >= 200 + 1
         tel.publish_state(1.0, make_sample(1.0, 0))  # no-op after close
         tel.publish_event("after close")
-        assert wait_for(lambda: len(sink.of("attctl/5/state")) == 200, 5.0)
+        assert wait_until(lambda: len(sink.of("attctl/5/state")) == 200, 5.0)
     finally:
         tel.close()
         sink.close()
@@ -340,7 +331,7 @@ def test_bounded_queue_drops_and_counts_when_full() -> None:
         for k in range(offered):
             tel.publish_state(k * 1e-6, sample)
         assert tel.stats()["queued"] <= tm.QUEUE_MAX
-        assert wait_for(lambda: tel.stats()["queued"] == 0, 20.0)
+        assert wait_until(lambda: tel.stats()["queued"] == 0, 20.0)
         st = tel.stats()
         assert st["dropped"] > 0 and st["published"] + st["dropped"] == offered and st["active"]
     finally:
@@ -426,7 +417,7 @@ def test_listen_in_use_fallback_one_subscriber_and_cli_see_both(closer: list) ->
     feeder = Feeder([v1, v2])
     closer.append(feeder)
     try:
-        assert wait_for(lambda: sink.of("attctl/1/state") and sink.of("attctl/2/state"))
+        assert wait_until(lambda: sink.of("attctl/1/state") and sink.of("attctl/2/state"))
         results = [finish(p) for p in procs]
     finally:
         for p in procs:

@@ -34,7 +34,7 @@ from typing import Any
 
 import pytest
 import zenoh
-from testkit import Harness, open_zenoh_listener, zenoh_endpoint
+from testkit import Harness, open_zenoh_listener, wait_until, zenoh_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -42,15 +42,6 @@ READY = re.compile(r"attctl telemetry: ready (\{.*\})")
 #: Terminal-active characters: C0 (the line end aside), DEL, C1 (raw bytes of their UTF-8 forms too).
 CONTROL_BYTES = re.compile(rb"[\x00-\x09\x0b-\x1f\x7f]|\xc2[\x80-\x9f]|\xe2\x80[\xa8-\xae]|\xe2\x81[\xa6-\xa9]")
 HOSTILE = "\x1b]0;pwned\x07\x1b[2J\x1b[H\u009b31m\rARMED\x08\x08\x07\nattctl/1/status disarmed\u202e\x7f"
-
-
-def until(cond: Callable[[], bool], timeout: float = 30.0, poll: float = 0.02) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(poll)
-    return cond()
 
 
 def memory_mb(pid: int) -> tuple[float, float]:
@@ -127,7 +118,7 @@ class Tool:
                 self.ready = json.loads(m.group(1))
             return bool(m) or self.proc.poll() is not None
 
-        assert until(got, timeout) and self.ready, f"no ready line: rc={self.proc.poll()} {self.err()[-2000:]}"
+        assert wait_until(got, timeout) and self.ready, f"no ready line: rc={self.proc.poll()} {self.err()[-2000:]}"
         return self.ready
 
     def stop(self, timeout: float = 30.0) -> int:
@@ -208,7 +199,7 @@ def warm_up(pub: Any, pid: int, pad: int, n: int = 1000) -> None:
     probe = RssProbe(pid)
     for k in range(n):
         pub.put(state_doc(k, pad))
-    until(probe.settled, 60)
+    wait_until(probe.settled, 60)
     probe.stop(f"warm-up burst of {n} samples (first-burst costs)")
 
 
@@ -507,7 +498,7 @@ def test_blocked_stdout_with_a_flood_cannot_grow_the_subscribers_memory(tools: C
         t.wait_ready()
         drain = Drain(t.proc.stdout)  # read while warming up, then nobody reads its stdout
         pub = flood_publisher(session, "attctl/1/state")
-        assert until(lambda: len(session.info.peers_zid()) >= 1)
+        assert wait_until(lambda: len(session.info.peers_zid()) >= 1, 30.0)
         warm_up(pub, t.proc.pid, 700)
         drain.stop()
         for k in range(200):  # fills the pipe (64 KiB): from here on its prints block
@@ -517,7 +508,7 @@ def test_blocked_stdout_with_a_flood_cannot_grow_the_subscribers_memory(tools: C
         for k in range(30_000):  # ~30 MB
             pub.put(state_doc(k))
             sent += len(state_doc(k))
-        until(probe.settled, 60)
+        wait_until(probe.settled, 60)
         growth = probe.stop(f"`attctl telemetry --json`, stdout blocked, {sent / 1e6:.0f} MB flood")
         assert t.proc.poll() is None
     finally:
@@ -582,7 +573,7 @@ def test_foxglove_clients_that_never_read_cannot_grow_the_bridges_memory(tools: 
         br = tools("bridge", "--foxglove", "--foxglove-port", "0", "--connect", ep)
         port = int(br.wait_ready()["foxglove"].rsplit(":", 1)[1])
         pub = flood_publisher(session, "attctl/1/state")
-        assert until(lambda: len(session.info.peers_zid()) >= 1)
+        assert wait_until(lambda: len(session.info.peers_zid()) >= 1, 30.0)
         warm_up(pub, br.proc.pid, 4000)  # forwarded to nobody yet
         for _ in range(8):
             s = ws_connect_raw(port)
@@ -603,7 +594,7 @@ def test_foxglove_clients_that_never_read_cannot_grow_the_bridges_memory(tools: 
         for k in range(2_400):  # ~10 MB in 4 kB samples, forwarded to 8 clients
             pub.put(state_doc(k, pad=4000))
             sent += len(state_doc(k, pad=4000))
-        until(probe.settled, 60)
+        wait_until(probe.settled, 60)
         growth = probe.stop(f"`attctl telemetry --foxglove`, 8 clients that never read, {sent / 1e6:.0f} MB published")
         assert br.proc.poll() is None
     finally:
@@ -626,7 +617,7 @@ def test_thousands_of_keys_get_a_bounded_number_of_channels(tmp_path: Path, tool
     try:
         t = tools("keys", "--mcap", str(out), "--foxglove", "--foxglove-port", "0", "--connect", ep)
         url = t.wait_ready()["foxglove"]
-        assert until(lambda: len(session.info.peers_zid()) >= 1)
+        assert wait_until(lambda: len(session.info.peers_zid()) >= 1, 30.0)
         warm_up(flood_publisher(session, "attctl/warm/state"), t.proc.pid, 700)  # one key: one channel
         with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=20, max_size=None) as first:
             assert json.loads(first.recv(timeout=20))["op"] == "serverInfo"
@@ -646,7 +637,7 @@ def test_thousands_of_keys_get_a_bounded_number_of_channels(tmp_path: Path, tool
                 if doc.get("op") == "advertise":
                     seen.update(c["topic"] for c in doc["channels"])
                     last_new = time.monotonic()
-            until(probe.settled, 30)
+            wait_until(probe.settled, 30)
             growth = probe.stop("`attctl telemetry --mcap --foxglove`, 3,000 distinct keys")
         with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=20, max_size=None) as late:
             advert_bytes = 0

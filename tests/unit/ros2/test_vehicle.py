@@ -7,9 +7,10 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
+from testkit import wait_until
 
 from attctl.mavlink import codec as mio
 from attctl.ros2.vehicle import RATES_IGNORED, THRUST_IGNORED, VehicleLink, listen_endpoint
@@ -65,15 +66,6 @@ class Vehicle:
         self.sock.close()
 
 
-def wait_for(cond: Callable[[], bool], timeout: float = 10.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
-
-
 @pytest.fixture
 def link() -> Iterator[VehicleLink]:
     v = VehicleLink(1, "udpin:127.0.0.1:0", log=lambda _s: None).open()
@@ -87,7 +79,7 @@ def contact(link: VehicleLink, vehicle: Vehicle) -> None:
         vehicle.heartbeat()
         return link.connected(time.monotonic())
 
-    assert wait_for(heard), "the link never heard the vehicle"
+    assert wait_until(heard), "the link never heard the vehicle"
 
 
 def test_nothing_is_sent_before_the_vehicle_is_heard(link: VehicleLink) -> None:
@@ -102,12 +94,12 @@ def test_setpoint_heartbeat_and_commands_go_to_the_vehicle(link: VehicleLink) ->
         assert link.contacts == 1
         assert link.send_setpoint((0.9950041652780258, 0.09983341664682815, 0.0, 0.0), 0.5) == 1
         assert link.send_setpoint((1.0, 0.0, 0.0, 0.0), None) == 1
-        assert wait_for(lambda: len(vehicle.of("SET_ATTITUDE_TARGET")) == 2)
+        assert wait_until(lambda: len(vehicle.of("SET_ATTITUDE_TARGET")) == 2)
         a, b = vehicle.of("SET_ATTITUDE_TARGET")
         assert a.type_mask == RATES_IGNORED and a.thrust == pytest.approx(0.5)
         assert a.q[1] == pytest.approx(0.0998334, abs=1e-6) and (a.target_system, a.target_component) == (1, 1)
         assert b.type_mask == RATES_IGNORED | THRUST_IGNORED
-        assert wait_for(lambda: bool(vehicle.of("HEARTBEAT")))
+        assert wait_until(lambda: bool(vehicle.of("HEARTBEAT")))
         hb = vehicle.of("HEARTBEAT")[0]
         assert hb.type == mio.MAV.MAV_TYPE_ONBOARD_CONTROLLER and hb.get_srcComponent() == 191
         assert link.arm(True) == 0
@@ -146,7 +138,7 @@ def test_a_restarted_vehicle_on_a_new_port_is_taken_up(link: VehicleLink) -> Non
     second = Vehicle(link.port, result=4)
     try:
         contact(link, second)
-        assert wait_for(lambda: link.contacts == 2)
+        assert wait_until(lambda: link.contacts == 2)
         assert link.arm(True) == 4  # answered by the new one (MAV_RESULT_FAILED there)
         assert not first.of("COMMAND_LONG")
     finally:

@@ -14,10 +14,10 @@ import os
 import socket
 import struct
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from testkit import wait_until
 
 from attctl.config.schema import ConfigError, load_config
 from attctl.config.sections import AttctlConfig
@@ -38,15 +38,6 @@ HOSTILE = ("\x1b]0;pwned\x07\x1b[2J\x1b[H\u009b31m\rARMED\x08\x08\x07\nattctl/1/
 def terminal_safe(text: str) -> bool:
     """No character a terminal could act on (C0 but the line end, DEL, C1, bidi/format characters)."""
     return not UNSAFE.search(text.replace("\n", ""))
-
-
-def until(cond: Callable[[], bool], timeout: float = 15.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 # --------------------------------------------------------------------------------- terminal output
@@ -207,12 +198,12 @@ def test_bridge_refuses_clients_beyond_its_limit(bridge) -> None:
             ws = stack.enter_context(connect(f"ws://127.0.0.1:{br.port}", subprotocols=["foxglove.sdk.v1"],
                                              open_timeout=10))
             assert json.loads(ws.recv(timeout=10))["op"] == "serverInfo"
-        assert until(lambda: br.clients == 2)
+        assert wait_until(lambda: br.clients == 2)
         third, status = ws_handshake(br.port)
         third.close()
         assert status == 503  # refused before the WebSocket opens
         assert br.refused == 1 and len([w for w in br.said if "refusing more" in w]) == 1
-    assert until(lambda: br.clients == 0)
+    assert wait_until(lambda: br.clients == 0)
     fourth, status = ws_handshake(br.port)  # room again
     fourth.close()
     assert status == 101
@@ -231,7 +222,7 @@ def test_a_client_that_does_not_read_costs_at_most_its_backlog_then_is_dropped(b
         assert json.loads(good.recv(timeout=10))["op"] == "serverInfo"
         assert json.loads(good.recv(timeout=10))["op"] == "advertise"
         good.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": 1}]}))
-        assert until(lambda: br.clients == 2 and all(c.subs for c in br._clients))
+        assert wait_until(lambda: br.clients == 2 and all(c.subs for c in br._clients))
         data = b'{"t":1.0,"pad":"' + b"x" * 1000 + b'"}'
         peak = 0
         for _ in range(4000):  # 4 MB for each client: 16 times the backlog, paced by the reading client
@@ -243,7 +234,8 @@ def test_a_client_that_does_not_read_costs_at_most_its_backlog_then_is_dropped(b
               f"{br.dropped} messages dropped")
         assert peak <= backlog + 2 * (len(data) + 13) and br.dropped > 2000  # + the reader's in flight
         assert len([w for w in br.said if "not reading fast enough" in w]) == 1
-        assert until(lambda: (br.tick(), br.clients == 1)[1], 20)  # the stalled one is disconnected, not the reader
+        # the stalled one is disconnected, not the reader
+        assert wait_until(lambda: (br.tick(), br.clients == 1)[1], 20)
         assert br.disconnected == 1
     lazy.close()
 

@@ -1,6 +1,7 @@
-"""When a SITL server beats and reports (`Housekeeping`): its HEARTBEAT, its status line, and the counters line a
-SIGUSR1 asks for — one schedule for both servers (attctl's UDP protocol, sitl.server; PX4's simulator interface,
-sitl.px4_server). Times are `time.monotonic()` seconds."""
+"""What both SITL servers (attctl's UDP protocol, sitl.server; PX4's simulator interface, sitl.px4_server) do alike
+beside their protocols: when they beat and report (`Housekeeping`: HEARTBEAT, status line, the counters line a
+SIGUSR1 asks for) and how they step the plant (`PlantRun`: one dt, the truth row, the end of `sim.duration`).
+Times are `time.monotonic()` seconds."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ import math
 from collections.abc import Callable
 
 from sitl.config import SitlConfig
+from sitl.counters import SitlCounters
+from sitl.truth import TruthOutput
+from sitl.vehicle import Vehicle
 
 
 class Housekeeping:
@@ -40,3 +44,21 @@ class Housekeeping:
             self.counters_wanted = False
             self.status("sitl: counters")
         return min(self._next_hb, self._next_status)
+
+
+class PlantRun:
+    """`step()` integrates `vehicle` one dt (its truth row to `truth` when that output is on), counts the step, and
+    says whether the run's `sim.duration` is reached (never when it is 0)."""
+
+    def __init__(self, cfg: SitlConfig, vehicle: Vehicle, truth: TruthOutput, counters: SitlCounters) -> None:
+        self.vehicle, self.truth, self.counters = vehicle, truth, counters
+        self.end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
+
+    def step(self) -> bool:
+        """One step; True when it was the run's last."""
+        if self.truth.active:
+            self.truth.write(self.vehicle.step(True))
+        else:
+            self.vehicle.step(False)
+        self.counters.steps += 1
+        return self.vehicle.k == self.end_k

@@ -42,7 +42,7 @@ from attctl.mavlink.codec import MAV, FastDecoder, FastEncoder, MavCodec, vehicl
 from attctl.mavlink.tcp import FrameSplitter, TcpServer
 from sitl.config import SitlConfig
 from sitl.counters import SitlCounters
-from sitl.housekeeping import Housekeeping
+from sitl.housekeeping import Housekeeping, PlantRun
 from sitl.server import _Pace
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
@@ -108,7 +108,7 @@ class Px4SitlServer:
         self.exit_code = 0
         self.truth.start_telemetry(lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
         self.house = Housekeeping(cfg, self._beat, self.status)
-        self._end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
+        self.plant_run = PlantRun(cfg, self.vehicle, self.truth, self.counters)
 
     # -- messages ------------------------------------------------------------------------------------------
     def state(self) -> bytes:
@@ -246,12 +246,7 @@ class Px4SitlServer:
         return self.exit_code
 
     def _step(self) -> None:
-        if self.truth.active:
-            self.truth.write(self.vehicle.step(True))
-        else:
-            self.vehicle.step(False)
-        self.counters.steps += 1
-        if self.vehicle.k == self._end_k:
+        if self.plant_run.step():
             self.stop = True
 
     def _on_data(self, data: bytes, pace: _Pace, now: float) -> None:

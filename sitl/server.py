@@ -48,7 +48,7 @@ from attctl.mavlink.udp import Endpoint, UdpLink
 from sitl.admission import ClientLatch, SigningPolicy
 from sitl.config import SitlConfig
 from sitl.counters import SitlCounters
-from sitl.housekeeping import Housekeeping
+from sitl.housekeeping import Housekeeping, PlantRun
 from sitl.traffic import Intake, Outbox
 from sitl.truth import TruthOutput
 from sitl.vehicle import Vehicle
@@ -108,7 +108,7 @@ class SitlServer:
         self.truth.start_telemetry(lambda m: (self.log.write(f"sitl: {m}\n"), self.log.flush()))
         self.speed = cfg.sim.speed_factor
         self.house = Housekeeping(cfg, lambda: self.outbox.heartbeat(), self.status)
-        self._end_k = (int(round(cfg.sim.duration * 1e6)) // cfg.sim.dt_us) if cfg.sim.duration > 0 else -1
+        self.plant_run = PlantRun(cfg, self.vehicle, self.truth, self.counters)
         self.outbox.build_state()
 
     # -- the client (the latch's) -----------------------------------------------------
@@ -210,12 +210,7 @@ class SitlServer:
         return self.exit_code
 
     def _step(self) -> None:
-        if self.truth.active:
-            self.truth.write(self.vehicle.step(True))
-        else:
-            self.vehicle.step(False)
-        self.counters.steps += 1
-        if self.vehicle.k == self._end_k:
+        if self.plant_run.step():
             self.stop = True
 
     def _spin_for_answer(self, poll_now: Any, window: float) -> bool:

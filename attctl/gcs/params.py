@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import struct
 import time
-import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import replace
@@ -43,6 +42,7 @@ from pathlib import Path
 from attctl.config.sections import STREAMS
 from attctl.control.events import EventSink, Result, Severity
 from attctl.gcs.links import GcsLink, GcsLinks, Peer
+from attctl.gcs.metadata import mavlink_crc32
 from attctl.gcs.notices import NoticeGate
 from attctl.mavlink import codec as mio
 from attctl.params.store import ParamStore, ParamStoreError
@@ -65,22 +65,16 @@ HASH_PARAM = "_HASH_CHECK"
 HASH_POSITION = -1
 
 
-def crc32_part(data: bytes, crc: int) -> int:
-    """PX4's `crc32part` (NuttX) and QGC's `QGC::crc32`: the CRC-32 polynomial with neither the initial nor the
-    final inversion zlib applies, so crc32_part(a + b, c) == crc32_part(b, crc32_part(a, c))."""
-    return zlib.crc32(data, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
-
-
 def hash_check(values: Mapping[str, float]) -> int:
-    """`_HASH_CHECK` of the parameter set {name: value}: the CRC (crc32_part, from 0) over every name's bytes and
+    """`_HASH_CHECK` of the parameter set {name: value}: the CRC (PX4's crc32part, from 0) over every name's bytes and
     its float32 value's 4 bytes (little-endian), names in sorted order. PX4's `param_hash_check`
     (src/lib/parameters/parameters.cpp) walks its table, which is sorted by name; QGC's
     `ParameterManager::_tryCacheHashLoad` walks its cache, a QMap (sorted by name), the same way: when the two
     agree QGC loads its cache instead of waiting for the whole list."""
     crc = 0
     for name in sorted(values):
-        crc = crc32_part(name.encode(), crc)
-        crc = crc32_part(struct.pack("<f", values[name]), crc)
+        crc = mavlink_crc32(name.encode(), crc)
+        crc = mavlink_crc32(struct.pack("<f", values[name]), crc)
     return crc
 
 

@@ -18,7 +18,8 @@ from testkit import crc32part_reference
 
 from attctl.config.schema import load_config
 from attctl.config.sections import AttctlConfig
-from attctl.gcs.params import crc32_part, hash_check
+from attctl.gcs.metadata import mavlink_crc32 as crc32_part
+from attctl.gcs.params import hash_check
 from attctl.params.px4_compat import autostart
 from attctl.params.table import PARAMS, LiveSettings, ParamError, get_param, set_param
 

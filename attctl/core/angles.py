@@ -106,6 +106,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
+def quat_multiply_scalar(a: tuple[float, float, float, float],
+                         b: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """Hamilton product a ⊗ b of two scalar-first quaternions (w, x, y, z); `quat_multiply`'s scalar twin."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:
     """Rotation matrix R (..., 3, 3) taking body FRD vectors to NED for unit quaternion q (..., 4)."""
     q = np.asarray(q, dtype=float)

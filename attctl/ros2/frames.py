@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from attctl.core.angles import euler_to_quat_scalar, quat_to_euler_scalar
+from attctl.core.angles import euler_to_quat_scalar, quat_multiply_scalar, quat_to_euler_scalar
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
@@ -34,14 +34,6 @@ NED_ENU_Q: Quat = (0.0, _H, _H, 0.0)
 AIRCRAFT_BASELINK_Q: Quat = (0.0, 1.0, 0.0, 0.0)
 
 
-def quat_mul(a: Quat, b: Quat) -> Quat:
-    """Hamilton product a ⊗ b of (w, x, y, z) quaternions (as Eigen's `a * b`)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
 def _canonical(q: Quat) -> Quat:
     """q or −q, whichever has w ≥ 0 (the same rotation; ROS and MAVLink accept either)."""
     return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
@@ -50,13 +42,13 @@ def _canonical(q: Quat) -> Quat:
 def ned_frd_to_enu_flu(q_ned_frd: Quat) -> Quat:
     """Attitude of body FRD in world NED → attitude of base_link (FLU) in world ENU: mavros'
     `transform_orientation_aircraft_baselink(transform_orientation_ned_enu(q))`."""
-    return _canonical(quat_mul(quat_mul(NED_ENU_Q, q_ned_frd), AIRCRAFT_BASELINK_Q))
+    return _canonical(quat_multiply_scalar(quat_multiply_scalar(NED_ENU_Q, q_ned_frd), AIRCRAFT_BASELINK_Q))
 
 
 def enu_flu_to_ned_frd(q_enu_flu: Quat) -> Quat:
     """The inverse of `ned_frd_to_enu_flu`: mavros' `transform_orientation_ned_enu(
     transform_orientation_baselink_aircraft(q))` (both static rotations are their own inverses)."""
-    return _canonical(quat_mul(quat_mul(NED_ENU_Q, q_enu_flu), AIRCRAFT_BASELINK_Q))
+    return _canonical(quat_multiply_scalar(quat_multiply_scalar(NED_ENU_Q, q_enu_flu), AIRCRAFT_BASELINK_Q))
 
 
 def frd_to_flu(v: Sequence[float]) -> Vec3:

@@ -455,3 +455,14 @@ def test_snftbsc_scalar_equals_array_along_a_sequence(params: LawParams) -> None
         _close([s.z1], [a.z1], f"z1 step {i}")
         _close([s.torque], [a.torque], f"u step {i}")
         _close([sca.d_hat], [arr.d_hat], f"d_hat step {i}")
+
+
+def test_quat_multiply_scalar_matches_quat_multiply() -> None:
+    """The Hamilton product's scalar twin (attctl.ros2.frames' conversions use it) equals the array form."""
+    from attctl.core.angles import quat_multiply, quat_multiply_scalar
+
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(200, 4)), rng.normal(size=(200, 4))
+    want = quat_multiply(a, b)
+    got = np.array([quat_multiply_scalar(tuple(x), tuple(y)) for x, y in zip(a, b, strict=True)])
+    np.testing.assert_array_equal(got, want)

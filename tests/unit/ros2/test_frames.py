@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from attctl.core.angles import euler_to_quat_scalar, quat_to_dcm
+from attctl.core.angles import euler_to_quat_scalar, quat_multiply_scalar, quat_to_dcm
 from attctl.ros2 import frames
 
 angle = st.floats(-math.pi, math.pi, allow_nan=False)
@@ -40,7 +40,7 @@ def test_known_attitudes() -> None:
     assert np.allclose(frames.euler_ned_frd_to_enu_flu(0.0, 0.0, math.pi / 2), (1.0, 0.0, 0.0, 0.0), atol=1e-12)
     # right wing down (φ > 0 in FRD) is a positive roll about base_link's x in FLU too
     r = 0.2
-    expect = frames.quat_mul((h, 0.0, 0.0, h), (math.cos(r / 2), math.sin(r / 2), 0.0, 0.0))
+    expect = quat_multiply_scalar((h, 0.0, 0.0, h), (math.cos(r / 2), math.sin(r / 2), 0.0, 0.0))
     assert np.allclose(frames.euler_ned_frd_to_enu_flu(r, 0.0, 0.0), expect, atol=1e-12)
     # nose up (θ > 0 in FRD) is a negative pitch about FLU's y (y points left)
     q = frames.euler_ned_frd_to_enu_flu(0.0, 0.3, math.pi / 2)
